@@ -1,0 +1,169 @@
+"""The ``jaxmpm`` command: ``scenarios``, ``run``, ``info``, ``plot``.
+
+Bad input exits with status 2 and one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+from .errors import ConfigError
+
+EXIT_BAD_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, status 2
+        raise ConfigError(f"{self.prog}: {message}")
+
+
+def _parse_sets(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r} is invalid: must be key=value")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def cmd_scenarios(args) -> int:
+    from . import scenarios
+
+    names = [args.name] if args.name else scenarios.names()
+    for name in names:
+        s = scenarios.get(name)
+        print(f"{s.name}: {s.summary}")
+        width = max(len(p.name) for p in s.parameters)
+        for p in s.parameters:
+            unit = "" if p.unit in ("", "-") else f" [{p.unit}]"
+            valid = f"; one of {', '.join(p.choices)}" if p.choices else \
+                (f"; {p.valid}" if p.valid else "")
+            print(f"  {p.name:<{width}}  = {p.default!r}{unit}  {p.doc}{valid}")
+        print()
+    return 0
+
+
+def _sigterm_to_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def cmd_run(args) -> int:
+    from . import scenarios
+    from .io import check_writable
+
+    scenario = scenarios.get(args.scenario)
+    config = scenario.config(_parse_sets(args.set))
+    check_writable(args.out)
+    setup = scenario.builder(config)  # may raise ConfigError (e.g. dt above the CFL limit)
+    from .driver import run
+
+    signal.signal(signal.SIGTERM, _sigterm_to_interrupt)
+    try:
+        run(setup, args.out, scenario.name, progress=not args.quiet)
+    except KeyboardInterrupt:
+        print(f"jaxmpm: interrupted; {args.out} keeps every finished chunk "
+              "(status = interrupted)", file=sys.stderr)
+        return 130
+    except ConfigError:
+        raise
+    except Exception as e:
+        msg = str(e).strip().splitlines()
+        print(f"jaxmpm: run failed: {msg[0] if msg else type(e).__name__} "
+              f"({args.out} keeps the steps before the failure)", file=sys.stderr)
+        return 1
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    import numpy as np
+
+    from .io import read
+
+    with read(args.file) as f:
+        a = f.attrs
+        cfg = json.loads(f["config"].attrs["config_json"])
+        print(f"file:        {args.file} (schema {int(a['schema_version'])}, jaxmpm "
+              f"{a['jaxmpm_version']})")
+        print(f"scenario:    {a['scenario']}   status: {a['status']}")
+        print(f"steps:       {int(a['steps_done'])} of {int(a['steps_total'])}, "
+              f"dt = {float(a['dt']):.6g} s")
+        g = f["grid"].attrs
+        n = f["particles/mass"].shape[0]
+        print(f"grid:        {tuple(int(c) for c in g['cells'])} cells, dx = {float(g['dx']):.6g} "
+              f"m; {n} particles; materials: {', '.join(map(str, f['materials'].attrs['names']))}")
+        print("config:      " + ", ".join(f"{k}={v}" for k, v in sorted(cfg.items())))
+        d = f["diagnostics"]
+        if "time" in d and d["time"].shape[0]:
+            t = d["time"][:]
+            e = d["kinetic_energy"][:] + d["strain_energy"][:]
+            p = d["momentum"][:]
+            unit = d["kinetic_energy"].attrs["units"]
+            print(f"time:        {t[0]:.6g} .. {t[-1]:.6g} s ({len(t)} diagnostic rows, "
+                  f"{f['snapshots/time'].shape[0]} snapshots)")
+            print(f"energy:      initial {e[0]:.6g} {unit}, final {e[-1]:.6g} {unit}; "
+                  f"max |drift| {100 * np.max(np.abs(e - e[0])) / abs(e[0]):.3g} %"
+                  if e[0] else f"energy: initial 0, final {e[-1]:.6g} {unit}")
+            print(f"kinetic:     min {d['kinetic_energy'][:].min():.6g}, strain: max "
+                  f"{d['strain_energy'][:].max():.6g} {unit}")
+            print(f"momentum:    initial {np.array2string(p[0], precision=6)}, max |change| "
+                  f"{np.max(np.abs(p - p[0])):.3g} {d['momentum'].attrs['units']}")
+            print(f"mass:        max |change| {np.max(np.abs(d['mass'][:] - d['mass'][0])):.3g} "
+                  f"{d['mass'].attrs['units']}")
+            names = [str(x) for x in f["bodies"].attrs["names"]]
+            body, mass = f["particles/body"][:], f["particles/mass"][:]
+            bm = d["body_momentum"]
+            for b, name in enumerate(names):
+                mb = mass[body == b].sum()
+                print(f"body {name}: centre-of-mass velocity "
+                      f"{np.array2string(bm[0, b] / mb, precision=4)} -> "
+                      f"{np.array2string(bm[-1, b] / mb, precision=4)} m/s")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .plot import plot_run
+
+    for p in plot_run(args.file, args.out):
+        print(f"wrote {p}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="jaxmpm", description="Differentiable MPM simulator of grazing impacts.")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("scenarios", help="list scenarios with every parameter, default and unit")
+    p.add_argument("name", nargs="?", help="show only this scenario")
+    p.set_defaults(fn=cmd_scenarios)
+    p = sub.add_parser("run", help="run a scenario and write an HDF5 file as it goes")
+    p.add_argument("scenario")
+    p.add_argument("--out", required=True, help="output HDF5 file")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario parameter (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(fn=cmd_run)
+    p = sub.add_parser("info", help="print a summary of a run file")
+    p.add_argument("file")
+    p.set_defaults(fn=cmd_info)
+    p = sub.add_parser("plot", help="write PNG figures of a run file")
+    p.add_argument("file")
+    p.add_argument("--out", required=True, help="directory for the PNGs")
+    p.set_defaults(fn=cmd_plot)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return args.fn(args)
+    except ConfigError as e:
+        print(f"jaxmpm: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,46 @@
+"""Body-force fields: acceleration as a function of position, evaluated at grid nodes."""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+class AbstractBodyForce(eqx.Module):
+    """A body-force field ``b(x)`` [m/s^2]; the nodal external force is ``m_i b(x_i)``."""
+
+    @abc.abstractmethod
+    def __call__(self, x: Float[Array, "... dim"]) -> Float[Array, "... dim"]:
+        raise NotImplementedError
+
+
+class UniformBodyForce(AbstractBodyForce):
+    """The same acceleration everywhere (uniform gravity; zero for the validation cases)."""
+
+    acceleration: Float[Array, " dim"]
+
+    def __init__(self, acceleration, dtype=None):
+        self.acceleration = jnp.asarray(acceleration, dtype)
+
+    def __call__(self, x):
+        return jnp.broadcast_to(self.acceleration.astype(x.dtype), x.shape)
+
+
+class PointMassGravity(AbstractBodyForce):
+    """Newtonian gravity of a point mass: ``b = -GM (x - c) / |x - c|^3``."""
+
+    centre: Float[Array, " dim"]
+    gm: Float[Array, ""]  # [m^3/s^2]
+
+    def __init__(self, centre, gm, dtype=None):
+        self.centre = jnp.asarray(centre, dtype)
+        self.gm = jnp.asarray(gm, dtype)
+
+    def __call__(self, x):
+        r = x - self.centre.astype(x.dtype)
+        r2 = jnp.sum(r * r, axis=-1, keepdims=True)
+        safe = jnp.where(r2 > 0, r2, 1.0)
+        return jnp.where(r2 > 0, -self.gm.astype(x.dtype) * r / (safe * jnp.sqrt(safe)), 0.0)

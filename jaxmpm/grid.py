@@ -1,0 +1,144 @@
+"""The background grid and the shape functions that tie particles to its nodes.
+
+Nodes sit at ``origin + dx * index``; cell ``c`` spans nodes ``c`` and ``c + 1`` along
+every axis.  Shape functions are the seed's Table 1 (trilinear, 8 nodes per particle in
+3D) and their bilinear counterpart in 2D: with the normalised coordinates
+``xi = (x_p - x_c) / dx`` of a particle inside its cell,
+
+    N_a(xi) = prod_d [ (1 - xi_d) if a_d == 0 else xi_d ],   a in {0, 1}^dim,
+
+    dN_a / dx_k = (1/dx) * (+1 if a_k == 1 else -1) * prod_{d != k} [ ... ].
+
+They form a partition of unity, reproduce linear fields exactly, and their gradients sum
+to zero (Chen & Brannon 2002, SAND2002-0482, section 2).
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .errors import require
+
+
+class Grid(eqx.Module):
+    """A uniform Cartesian grid: static discretisation, no array leaves.
+
+    Attributes:
+        origin: position of node 0 [m], one entry per axis.
+        dx: node spacing [m] (equal along every axis).
+        cells: number of cells per axis; there are ``cells + 1`` nodes per axis.
+    """
+
+    origin: tuple[float, ...] = eqx.field(static=True)
+    dx: float = eqx.field(static=True)
+    cells: tuple[int, ...] = eqx.field(static=True)
+
+    def __init__(self, origin, dx, cells):
+        self.origin = tuple(float(o) for o in origin)
+        self.dx = float(dx)
+        self.cells = tuple(int(c) for c in cells)
+
+    def __check_init__(self):
+        require(len(self.origin) in (2, 3), "grid dimension", len(self.origin), "2 or 3")
+        require(len(self.cells) == len(self.origin), "grid cells", self.cells,
+                f"one count per axis ({len(self.origin)})")
+        require(all(c >= 1 for c in self.cells), "grid cells", self.cells, "all >= 1")
+        require(self.dx > 0 and np.isfinite(self.dx), "grid dx", self.dx, "a finite number > 0 [m]")
+
+    @property
+    def dim(self) -> int:
+        return len(self.cells)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Number of nodes per axis."""
+        return tuple(c + 1 for c in self.cells)
+
+    @property
+    def num_nodes(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def upper(self) -> tuple[float, ...]:
+        """Position of the last node along every axis [m]."""
+        return tuple(o + c * self.dx for o, c in zip(self.origin, self.cells))
+
+    def node_positions(self, dtype=jnp.float32) -> Float[Array, "*nodes dim"]:
+        axes = [o + self.dx * jnp.arange(n, dtype=dtype) for o, n in zip(self.origin, self.shape)]
+        return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
+
+    def contains(self, x: Float[Array, "n dim"]) -> Array:
+        """True where a particle lies inside the grid (its whole stencil exists)."""
+        lo = jnp.asarray(self.origin, x.dtype)
+        hi = jnp.asarray(self.upper, x.dtype)
+        return jnp.all((x >= lo) & (x < hi), axis=-1)
+
+
+def stencil_offsets(dim: int) -> np.ndarray:
+    """Node offsets ``a`` of the 2**dim nodes of a cell, in the order of the seed's Table 1
+    generalised to ``itertools.product`` order (x slowest)."""
+    return np.array(list(itertools.product((0, 1), repeat=dim)), dtype=np.int32)
+
+
+class Stencil(NamedTuple):
+    """Shape-function values of every particle at the nodes of its cell.
+
+    Computed once per step and shared by every transfer of that step.
+    """
+
+    index: Int[Array, "n k"]  # flat node index
+    N: Float[Array, "n k"]  # N_ip
+    dN: Float[Array, "n k dim"]  # grad N_ip [1/m]
+
+
+def stencil(grid: Grid, x: Float[Array, "n dim"]) -> Stencil:
+    """Bilinear (2D) / trilinear (3D) shape functions of particles at ``x``.
+
+    Particles outside the grid are clamped to its boundary cells; callers check
+    :meth:`Grid.contains` and stop the run where that matters.
+    """
+    dim = grid.dim
+    offsets = stencil_offsets(dim)  # (k, dim)
+    inv_dx = 1.0 / grid.dx
+    xi = (x - jnp.asarray(grid.origin, x.dtype)) * jnp.asarray(inv_dx, x.dtype)
+    base = jnp.clip(jnp.floor(xi).astype(jnp.int32), 0, jnp.asarray(grid.cells) - 1)
+    frac = xi - base.astype(x.dtype)  # in [0, 1) inside the grid
+    # one-dimensional factors: w[..., d, a] and their derivatives
+    w1 = jnp.stack([1.0 - frac, frac], axis=-1)  # (n, dim, 2)
+    d1 = jnp.broadcast_to(jnp.asarray([-inv_dx, inv_dx], x.dtype), w1.shape)
+    axes = np.arange(dim)
+    fac = w1[:, axes[None, :], offsets]  # (n, k, dim): w_d(a_d)
+    dfac = d1[:, axes[None, :], offsets]
+    N = jnp.prod(fac, axis=-1)
+    # dN/dx_k = dfac_k * prod_{d != k} fac_d  (no division, so it is exact at fac = 0)
+    dN = jnp.stack(
+        [dfac[..., k] * jnp.prod(fac[..., [d for d in range(dim) if d != k]], axis=-1)
+         for k in range(dim)],
+        axis=-1,
+    )
+    strides = np.cumprod((1,) + grid.shape[:0:-1])[::-1].astype(np.int32)  # C order
+    node = base[:, None, :] + offsets[None]
+    index = jnp.sum(node * strides, axis=-1)
+    return Stencil(index=index, N=N, dN=dN)
+
+
+def p2g(grid: Grid, s: Stencil, values: Float[Array, "n k c"]) -> Float[Array, "nodes c"]:
+    """Scatter-add per particle-node contributions onto the flat node array.
+
+    All channels of one transfer go in one scatter: on the CPU the scatter is the cost,
+    and its price is per index, not per channel.
+    """
+    c = values.shape[-1]
+    out = jnp.zeros((grid.num_nodes, c), values.dtype)
+    return out.at[s.index.reshape(-1)].add(values.reshape(-1, c), mode="promise_in_bounds")
+
+
+def g2p(s: Stencil, nodal: Float[Array, "nodes c"]) -> Float[Array, "n k c"]:
+    """Gather nodal values at each particle's stencil nodes."""
+    return nodal.at[s.index].get(mode="promise_in_bounds")

@@ -1,0 +1,133 @@
+"""Figures from run files (matplotlib, Agg backend; outside jit)."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .io import read  # noqa: E402
+
+
+def von_mises(stress: np.ndarray) -> np.ndarray:
+    """Von Mises stress [Pa] of Voigt stresses (2D: in-plane part only)."""
+    if stress.shape[-1] == 3:
+        xx, yy, xy = np.moveaxis(stress, -1, 0)
+        return np.sqrt(xx**2 - xx * yy + yy**2 + 3 * xy**2)
+    xx, yy, zz, yz, zx, xy = np.moveaxis(stress, -1, 0)
+    return np.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2)
+                   + 3 * (yz**2 + zx**2 + xy**2))
+
+
+def energy_figure(f, path):
+    d = f["diagnostics"]
+    t, ke, se = d["time"][:], d["kinetic_energy"][:], d["strain_energy"][:]
+    unit = d["kinetic_energy"].attrs["units"]
+    tot = ke + se
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1]})
+    ax.plot(t, ke, label="kinetic")
+    ax.plot(t, se, label="strain")
+    ax.plot(t, tot, "k--", label="total")
+    ax.set_ylabel(f"energy [{unit}]")
+    ax.legend()
+    ax.set_title(f"{f.attrs['scenario']}: energy history ({f.attrs['status']})")
+    ax2.plot(t, 100 * (tot - tot[0]) / tot[0] if tot[0] else tot - tot[0], "k")
+    ax2.set_ylabel("total drift [%]")
+    ax2.set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _frames(n: int, k: int = 6) -> list[int]:
+    return sorted(set(np.linspace(0, n - 1, min(n, k)).round().astype(int).tolist()))
+
+
+def snapshot_figure(f, path, colour: str = "material"):
+    """Particle snapshots at up to six times, coloured by material id or von Mises stress.
+
+    3D runs show the particles of the slab ``|z - z_mid| < dx`` projected onto x-y.
+    """
+    s = f["snapshots"]
+    times = s["time"][:]
+    frames = _frames(len(times))
+    dim = int(f.attrs["dim"])
+    dx = float(f["grid"].attrs["dx"])
+    names = [str(n) for n in f["materials"].attrs["names"]]
+    mat = f["particles/material"][:]
+    x_all = s["x"]
+    lo = np.min([x_all[i].min(0) for i in frames], axis=0) - dx
+    hi = np.max([x_all[i].max(0) for i in frames], axis=0) + dx
+    cols = min(3, len(frames))
+    rows = int(np.ceil(len(frames) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.6 * rows), squeeze=False)
+    vm_max = max(float(von_mises(s["stress"][i]).max()) for i in frames) or 1.0
+    sc = None
+    for ax, i in zip(axes.ravel(), frames):
+        x = x_all[i]
+        sel = np.ones(len(x), bool)
+        if dim == 3:
+            zmid = 0.5 * (x[:, 2].min() + x[:, 2].max())
+            sel = np.abs(x[:, 2] - zmid) < dx
+        c = mat[sel] if colour == "material" else von_mises(s["stress"][i])[sel]
+        kw = dict(cmap="tab10", vmin=-0.5, vmax=9.5) if colour == "material" else \
+            dict(cmap="viridis", vmin=0, vmax=vm_max)
+        sc = ax.scatter(x[sel, 0], x[sel, 1], c=c, s=max(1.0, 4000 / max(1, sel.sum())), **kw)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {times[i]:.4g} s")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    for ax in axes.ravel()[len(frames):]:
+        ax.axis("off")
+    if colour == "material":
+        handles = [plt.Line2D([], [], marker="o", ls="", color=plt.cm.tab10(k), label=n)
+                   for k, n in enumerate(names)]
+        fig.legend(handles=handles, loc="upper right")
+    else:
+        fig.colorbar(sc, ax=axes.ravel().tolist(), label="von Mises stress [Pa]")
+    fig.suptitle(f"{f.attrs['scenario']}: particles coloured by {colour}"
+                 + (" (slab |z - z_mid| < dx)" if dim == 3 else ""))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def momentum_figure(f, path):
+    d = f["diagnostics"]
+    t = d["time"][:]
+    bm = d["body_momentum"][:]
+    names = [str(n) for n in f["bodies"].attrs["names"]]
+    body = f["particles/body"][:]
+    mass = f["particles/mass"][:]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for b, name in enumerate(names):
+        mb = mass[body == b].sum()
+        for k in range(bm.shape[-1]):
+            ax.plot(t, bm[:, b, k] / mb, label=f"{name} v_{'xyz'[k]}")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("centre-of-mass velocity [m/s]")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{f.attrs['scenario']}: body velocities")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_run(path, out_dir) -> list[str]:
+    """Write the standard figures of a run file into ``out_dir``; returns their paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    written = []
+    with read(path) as f:
+        for name, fn in (("energy.png", energy_figure), ("velocities.png", momentum_figure),
+                         ("snapshots_material.png", lambda f, p: snapshot_figure(f, p)),
+                         ("snapshots_stress.png", lambda f, p: snapshot_figure(f, p, "stress"))):
+            p = os.path.join(out_dir, name)
+            fn(f, p)
+            written.append(p)
+    return written

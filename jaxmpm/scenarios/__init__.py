@@ -1,0 +1,18 @@
+"""Named scenarios: ``get(name).build(**overrides)`` returns a :class:`Setup` to run.
+
+Validation cases: ``disks`` (Sulsky et al. 1994), ``balls3d`` (Hertz contact), ``bar``
+(axial vibration).
+"""
+
+from . import validation as validation
+from .base import REGISTRY as REGISTRY
+from .base import Parameter as Parameter
+from .base import Scenario as Scenario
+from .base import Setup as Setup
+from .base import get as get
+from .validation import bar_period as bar_period
+from .validation import hertz_contact as hertz_contact
+
+
+def names() -> list[str]:
+    return sorted(REGISTRY)
