@@ -107,7 +107,7 @@ def stencil(grid: Grid, x: Float[Array, "n dim"]) -> Stencil:
     offsets = stencil_offsets(dim)  # (k, dim)
     inv_dx = 1.0 / grid.dx
     xi = (x - jnp.asarray(grid.origin, x.dtype)) * jnp.asarray(inv_dx, x.dtype)
-    base = jnp.clip(jnp.floor(xi).astype(jnp.int32), 0, jnp.asarray(grid.cells) - 1)
+    base = jnp.clip(jnp.floor(xi).astype(jnp.int32), 0, jnp.asarray(grid.cells, jnp.int32) - 1)
     frac = xi - base.astype(x.dtype)  # in [0, 1) inside the grid
     # one-dimensional factors: w[..., d, a] and their derivatives
     w1 = jnp.stack([1.0 - frac, frac], axis=-1)  # (n, dim, 2)

@@ -12,6 +12,7 @@ from .base import Setup as Setup
 from .base import get as get
 from .validation import bar_period as bar_period
 from .validation import hertz_contact as hertz_contact
+from .validation import hertz_velocity_history as hertz_velocity_history
 
 
 def names() -> list[str]:

@@ -79,17 +79,40 @@ def hertz_contact(radius, youngs_modulus, poissons_ratio, density, relative_spee
     """Hertz theory for two identical elastic spheres in a head-on collision.
 
     Effective radius ``R* = R/2``, modulus ``E* = E / (2 (1 - nu^2))``, mass ``m* = m/2``,
-    stiffness ``k = 4/3 E* sqrt(R*)``: ``m* delta'' = -k delta^(3/2)``.  Returns the contact
-    duration ``t_c = 2.943 (m*^2 / (k^2 v))^(1/5)`` (Johnson 1985, eq. 11.24) and the maximum
-    approach ``delta_max = (15 m* v^2 / (16 E* sqrt(R*)))^(2/5)``.
+    stiffness ``k = 4/3 E* sqrt(R*)``, so that ``m* delta'' = -k delta^(3/2)``.  Maximum
+    approach ``delta_max = (5 m* v^2 / (4 k))^(2/5)`` and contact duration
+    ``t_c = 2.9432 delta_max / v`` (Johnson 1985, Contact Mechanics, eqs. 11.23-11.24).
     """
     m = density * 4.0 / 3.0 * math.pi * radius**3
     ms, Rs = m / 2, radius / 2
     Es = youngs_modulus / (2 * (1 - poissons_ratio**2))
     k = 4.0 / 3.0 * Es * math.sqrt(Rs)
-    delta_max = (15 * ms * relative_speed**2 / (16 * Es * math.sqrt(Rs))) ** 0.4
-    t_c = 2.9432 * (ms**2 / (k**2 * relative_speed)) ** 0.2
-    return {"duration": t_c, "max_approach": delta_max, "stiffness": k, "reduced_mass": ms}
+    delta_max = (5 * ms * relative_speed**2 / (4 * k)) ** 0.4
+    return {"duration": 2.9432 * delta_max / relative_speed, "max_approach": delta_max,
+            "stiffness": k, "reduced_mass": ms, "relative_speed": relative_speed}
+
+
+def hertz_velocity_history(h: dict, n: int = 2001):
+    """Relative approach velocity ``delta'(t)`` through a Hertz contact, from ``delta = 0``
+    until separation, by integrating ``m* delta'' = -k delta^(3/2)`` with diffrax.
+
+    Returns ``(t, delta_dot)`` on ``n`` points over ``[0, t_c]``.
+    """
+    import diffrax
+    import jax.numpy as jnp
+
+    k, ms, v = h["stiffness"], h["reduced_mass"], h["relative_speed"]
+
+    def rhs(t, y, args):
+        d, u = y
+        return jnp.stack([u, -k * jnp.maximum(d, 0.0) ** 1.5 / ms])
+
+    ts = jnp.linspace(0.0, h["duration"], n, dtype=jnp.float64)
+    sol = diffrax.diffeqsolve(diffrax.ODETerm(rhs), diffrax.Tsit5(), 0.0, h["duration"],
+                              h["duration"] / 2000, jnp.asarray([0.0, v], jnp.float64),
+                              saveat=diffrax.SaveAt(ts=ts), max_steps=100_000,
+                              stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-14))
+    return np.asarray(ts), np.asarray(sol.ys[:, 1])
 
 
 def _balls3d(cfg) -> Setup:

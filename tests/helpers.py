@@ -1,0 +1,105 @@
+"""Shared test helpers: pytree comparison and random particle sets."""
+
+from __future__ import annotations
+
+import contextlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxmpm
+
+
+def _leaf_problem(x, y, rtol, atol):
+    x, y = np.asarray(x), np.asarray(y)
+    if x.shape != y.shape:
+        return f"shape {x.shape} != {y.shape}"
+    if x.dtype != y.dtype:
+        return f"dtype {x.dtype} != {y.dtype}"
+    if np.issubdtype(x.dtype, np.inexact):
+        ok = np.allclose(x, y, rtol=rtol, atol=atol, equal_nan=False)
+    else:
+        ok = np.array_equal(x, y)
+    if not ok:
+        err = np.max(np.abs(x.astype(np.float64) - y.astype(np.float64))) if x.size else 0.0
+        return f"values differ (max abs error {err:.3e}, rtol={rtol}, atol={atol})"
+    return None
+
+
+def tree_problems(a, b, rtol: float, atol: float) -> list[str]:
+    """Why the pytrees ``a`` and ``b`` are not close: a list of messages, empty if they are."""
+    sa, sb = jax.tree.structure(a), jax.tree.structure(b)
+    if sa != sb:
+        return [f"tree structure {sa} != {sb}"]
+    paths = jax.tree_util.tree_flatten_with_path(a)[0]
+    out = []
+    for (path, x), y in zip(paths, jax.tree.leaves(b)):
+        msg = _leaf_problem(x, y, rtol, atol)
+        if msg:
+            out.append(f"{jax.tree_util.keystr(path)}: {msg}")
+    return out
+
+
+def tree_allclose(a, b, rtol: float, atol: float) -> bool:
+    """True if ``a`` and ``b`` have the same tree structure and every pair of leaves has the
+    same shape and dtype and is ``allclose`` (inexact leaves) or equal (others)."""
+    return not tree_problems(a, b, rtol, atol)
+
+
+def assert_tree_allclose(a, b, rtol: float, atol: float) -> None:
+    problems = tree_problems(a, b, rtol, atol)
+    assert not problems, "\n".join(problems)
+
+
+def _rng(key_or_seed) -> np.random.Generator:
+    if isinstance(key_or_seed, int | np.integer):
+        return np.random.default_rng(int(key_or_seed))
+    seed = jax.random.randint(key_or_seed, (), 0, 2**31 - 1, dtype=jnp.int32)
+    return np.random.default_rng(int(seed))
+
+
+def random_positions(key_or_seed, grid: jaxmpm.Grid, n: int, margin: float = 1e-3) -> np.ndarray:
+    """``n`` uniform positions (float64 NumPy) strictly inside ``grid``: at least
+    ``margin * dx`` away from its faces."""
+    rng = _rng(key_or_seed)
+    lo = np.asarray(grid.origin) + margin * grid.dx
+    hi = np.asarray(grid.upper) - margin * grid.dx
+    return lo + rng.random((n, grid.dim)) * (hi - lo)
+
+
+def random_particles(key_or_seed, grid: jaxmpm.Grid, n: int, dim: int | None = None,
+                     dtype=jnp.float64, *, speed: float = 1.0, stress: float = 0.0,
+                     density: float = 1000.0) -> jaxmpm.Particles:
+    """Random particles strictly inside ``grid``.
+
+    Velocities are uniform in ``[-speed, speed]`` per component, stresses uniform in
+    ``[-stress, stress]`` per Voigt component, volumes ``(dx / 2)**dim`` times a factor in
+    [0.5, 1.5] and masses ``density * volume``.
+    """
+    dim = grid.dim if dim is None else dim
+    assert dim == grid.dim, (dim, grid.dim)
+    rng = _rng(key_or_seed)
+    x = random_positions(rng.integers(2**31), grid, n)
+    v = speed * rng.uniform(-1, 1, (n, dim))
+    volume = (0.5 * grid.dx) ** dim * rng.uniform(0.5, 1.5, n)
+    nv = 3 if dim == 2 else 6
+    sig = stress * rng.uniform(-1, 1, (n, nv))
+    return jaxmpm.particles(x, v, density * volume, volume, stress=sig, dtype=dtype)
+
+
+def small_grid(dim: int, cells: int = 5, dx: float = 0.25, origin: float = -0.5) -> jaxmpm.Grid:
+    return jaxmpm.Grid((origin,) * dim, dx, (cells,) * dim)
+
+
+def elastic(E: float = 1.0e4, nu: float = 0.3, rho: float = 1000.0, dtype=jnp.float64):
+    return jaxmpm.LinearElastic(E, nu, rho, dtype=dtype)
+
+
+@contextlib.contextmanager
+def standard_promotion():
+    """``jax_numpy_dtype_promotion = 'standard'`` inside; for module-scoped fixtures, where the
+    ``standard_promotion`` marker (see conftest.py) cannot reach.  Workaround for the
+    int32/int64 mixing bug of ``jaxmpm.grid.stencil`` only."""
+    with jax.numpy_dtype_promotion("standard"):
+        yield
