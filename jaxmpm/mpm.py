@@ -152,16 +152,16 @@ def _check(model: MPM, p: Particles) -> Particles:
         jnp.isfinite(p.stress))
     courant = model.dt * signal_speed(model.materials, p.v) / model.grid.dx
     inside = jnp.all(model.grid.contains(p.x))
-    bad = ~finite | (courant > MAX_COURANT) | ~inside
-    which = jnp.where(~finite, 0, jnp.where(courant > MAX_COURANT, 1, 2))
-    x = eqx.branched_error_if(p.x, bad, which, (
-        "jaxmpm: NaN or inf in the particle state; the run is unstable (reduce the Courant "
-        "number or dt, or check the material constants)",
+    # three separate checks rather than one branched check: under vmap a branched check
+    # reports the message of the first batch member, which may be a healthy one
+    x = eqx.error_if(p.x, ~finite, "jaxmpm: NaN or inf in the particle state; the run is "
+                     "unstable (reduce the Courant number or dt, or check the material constants)")
+    x = eqx.error_if(x, courant > MAX_COURANT, (
         f"jaxmpm: CFL condition violated: dt (c_p + max|v|) / dx > {MAX_COURANT} at dt = "
         f"{model.dt:g} s, dx = {model.grid.dx:g} m; particles moved too fast for this dt "
-        "(lower the Courant number)",
-        "jaxmpm: a particle left the grid; enlarge the grid or add walls",
-    ))
+        "(lower the Courant number)"))
+    x = eqx.error_if(x, ~inside, "jaxmpm: a particle left the grid; enlarge the grid or add "
+                     "walls")
     return eqx.tree_at(lambda q: q.x, p, x)
 
 

@@ -70,8 +70,9 @@ def random_positions(key_or_seed, grid: jaxmpm.Grid, n: int, margin: float = 1e-
 
 def random_particles(key_or_seed, grid: jaxmpm.Grid, n: int, dim: int | None = None,
                      dtype=jnp.float64, *, speed: float = 1.0, stress: float = 0.0,
-                     density: float = 1000.0) -> jaxmpm.Particles:
-    """Random particles strictly inside ``grid``.
+                     density: float = 1000.0, margin: float = 0.25) -> jaxmpm.Particles:
+    """Random particles strictly inside ``grid``, at least ``margin * dx`` from its faces (the
+    default keeps them inside for a step at Courant numbers <= 1).
 
     Velocities are uniform in ``[-speed, speed]`` per component, stresses uniform in
     ``[-stress, stress]`` per Voigt component, volumes ``(dx / 2)**dim`` times a factor in
@@ -80,7 +81,7 @@ def random_particles(key_or_seed, grid: jaxmpm.Grid, n: int, dim: int | None = N
     dim = grid.dim if dim is None else dim
     assert dim == grid.dim, (dim, grid.dim)
     rng = _rng(key_or_seed)
-    x = random_positions(rng.integers(2**31), grid, n)
+    x = random_positions(rng.integers(2**31), grid, n, margin)
     v = speed * rng.uniform(-1, 1, (n, dim))
     volume = (0.5 * grid.dx) ** dim * rng.uniform(0.5, 1.5, n)
     nv = 3 if dim == 2 else 6
