@@ -149,8 +149,8 @@ def main():
     ap.add_argument("--no-checks", action="store_true", help="drop the in-jit NaN/CFL checks")
     ap.add_argument("--unsorted", action="store_true", help="keep the reference's random order")
     ap.add_argument("--grad", action="store_true", help="also time reverse and forward mode")
-    ap.add_argument("--checkpoints", default="10",
-                    help="reverse-mode checkpoints: an int (treeverse) or 'all'")
+    ap.add_argument("--checkpoints", default="sqrt",
+                    help="reverse-mode checkpoints: sqrt (two-level), all, or an int (treeverse)")
     ap.add_argument("--taichi", action="store_true", help="run the Taichi reference too")
     ap.add_argument("--taichi-python", default=sys.executable,
                     help="python with taichi installed (for --taichi)")
@@ -182,7 +182,7 @@ def main():
             print(lines[-1] if lines else json.dumps({"taichi_error": r.stderr[-500:]}),
                   flush=True)
         if args.grad:
-            ck = "all" if args.checkpoints == "all" else int(args.checkpoints)
+            ck = args.checkpoints if args.checkpoints in ("all", "sqrt") else int(args.checkpoints)
             print(json.dumps(bench_derivatives(bc, n, args.steps, max(1, args.repeats // 2), ck)),
                   flush=True)
 

@@ -45,6 +45,29 @@ def make_chunk(setup: Setup):
     return eqx.filter_jit(chunk), observe
 
 
+class _Status:
+    """Closes a writer with the run's status: complete, interrupted, or failed: <reason>."""
+
+    def __init__(self, writer):
+        self.writer = writer
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if self.writer is None:
+            return False
+        if kind is None:
+            status = "complete"
+        elif issubclass(kind, KeyboardInterrupt):
+            status = "interrupted"
+        else:
+            msg = str(exc).strip().splitlines()
+            status = "failed: " + (msg[0][:500] if msg else kind.__name__)
+        self.writer.close(status)
+        return False
+
+
 def run(setup: Setup, out: str | None = None, scenario: str = "", progress: bool = True
         ) -> tuple[Any, dict[str, np.ndarray]]:
     """Run ``setup`` to its end; write ``out`` (HDF5) as it goes if given.
@@ -57,15 +80,13 @@ def run(setup: Setup, out: str | None = None, scenario: str = "", progress: bool
     chunk, observe = make_chunk(setup)
     state = setup.state
     rows = [jax.tree.map(lambda a: np.asarray(a)[None], observe(state))]
-    if writer:
-        writer.append_diagnostics(rows[0])
-        writer.append_snapshot(state, 0)
-        writer.progress(0)
-    status = "failed: unknown"
-    bar = tqdm(total=setup.n_steps, unit="step", disable=not progress, file=sys.stderr,
-               desc=scenario or "run", dynamic_ncols=True)
-    done = 0
-    try:
+    with _Status(writer), tqdm(total=setup.n_steps, unit="step", disable=not progress,
+                               file=sys.stderr, desc=scenario or "run", dynamic_ncols=True) as bar:
+        if writer:
+            writer.append_diagnostics(rows[0])
+            writer.append_snapshot(state, 0)
+            writer.progress(0)
+        done = 0
         while done < setup.n_steps:
             state, d = chunk(state)
             d = jax.tree.map(np.asarray, d)
@@ -76,16 +97,55 @@ def run(setup: Setup, out: str | None = None, scenario: str = "", progress: bool
                 writer.append_snapshot(state, done)
                 writer.progress(done)
             bar.update(setup.frame_every)
-        status = "complete"
-    except KeyboardInterrupt:
-        status = "interrupted"
-        raise
-    except Exception as e:  # recorded in the file, then re-raised for the caller
-        status = "failed: " + str(e).strip().splitlines()[0][:500] if str(e).strip() else \
-            "failed: " + type(e).__name__
-        raise
-    finally:
-        bar.close()
-        if writer:
-            writer.close(status)
     return state, {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+
+
+def run_orbits(setup, out: str | None = None, scenario: str = "orbits", progress: bool = True
+               ) -> dict[str, Any]:
+    """Propagate an :class:`~jaxmpm.scenarios.orbits.OrbitSetup` in chunks of particles,
+    classify, and group the captured particles into fragments.
+
+    Every chunk is written (and flushed) as soon as it is done.  Returns the outcome arrays
+    and the fragment list.
+    """
+    from .capture import CAPTURED, CLASSES, capture_weight, classify, fragments
+    from .gravity import FATES, fly
+    from .io import OrbitWriter
+    from .orbits import elements
+
+    g, crit = setup.gravity, setup.criteria
+    mu = float(g.mu)
+
+    @jax.jit
+    def outcome(r0, v0):
+        f = fly(g, r0, v0, 0.0, setup.t_end, surface_radius=crit.surface_radius,
+                escape_radius=setup.escape_radius, rtol=setup.rtol, atol=setup.atol)
+        el = elements(f.r, f.v, mu)
+        rows = {"fate": f.fate, "class": classify(f.r, f.v, f.fate, mu, crit), "t": f.t,
+                "r": f.r, "v": f.v, "capture_weight": capture_weight(f.r, f.v, mu, crit),
+                "steps": f.steps}
+        rows.update({k: getattr(el, k) for k in OrbitWriter.OUTCOME_UNITS if hasattr(el, k)})
+        return rows
+
+    n, c = len(setup.mass), min(setup.chunk, len(setup.mass))
+    writer = OrbitWriter(out, setup, scenario, __version__, FATES, CLASSES) if out else None
+    parts = []
+    with _Status(writer), tqdm(total=n, unit="particle", disable=not progress, file=sys.stderr,
+                               desc=scenario, dynamic_ncols=True) as bar:
+        for start in range(0, n, c):
+            stop = min(n, start + c)
+            # pad the last chunk to the chunk size so that it reuses the compiled solve
+            idx = np.minimum(np.arange(start, start + c), n - 1)
+            rows = jax.tree.map(lambda a: np.asarray(a)[: stop - start],
+                                outcome(setup.r0[idx], setup.v0[idx]))
+            parts.append(rows)
+            if writer:
+                writer.append(rows)
+            bar.update(stop - start)
+        res = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        cap = res["class"] == CAPTURED
+        frags = fragments(res["r"][cap], res["v"][cap], setup.mass[cap], setup.linking_length, mu)
+        if writer:
+            writer.write_fragments(frags, setup.linking_length)
+    res["fragments"] = frags
+    return res

@@ -52,42 +52,23 @@ def check_writable(path: str) -> None:
         raise ConfigError(f"--out = {path!r} cannot be written: permission denied")
 
 
-class RunWriter:
-    """Appends diagnostics and snapshots to one HDF5 file, flushing after every chunk."""
+class _Writer:
+    """An HDF5 run file opened for writing, with growable datasets and a status."""
 
-    def __init__(self, path, setup, scenario: str, version: str):
+    def __init__(self, path, kind: str, scenario: str, version: str, config: dict):
         check_writable(path)
         self.path = os.fspath(path)
         try:
             self.f = h5py.File(self.path, "w")
         except OSError as e:
             raise ConfigError(f"--out = {self.path!r} cannot be written: {e}") from None
-        f, m, s = self.f, setup.model, setup.state.particles
-        dim = m.dim
-        self.dim = dim
-        f.attrs.update(schema_version=SCHEMA_VERSION, jaxmpm_version=version,
-                       scenario=scenario, status="running",
-                       complete=False, steps_total=setup.n_steps, steps_done=0, dt=m.dt,
-                       dim=dim, created=datetime.datetime.now(datetime.UTC).isoformat())
-        cfg = f.create_group("config")
-        for k, v in setup.config.items():
+        self.f.attrs.update(schema_version=SCHEMA_VERSION, jaxmpm_version=version, kind=kind,
+                            scenario=scenario, status="running", complete=False,
+                            created=datetime.datetime.now(datetime.UTC).isoformat())
+        cfg = self.f.create_group("config")
+        for k, v in config.items():
             cfg.attrs[k] = v
-        cfg.attrs["config_json"] = json.dumps(setup.config, sort_keys=True)
-        g = f.create_group("grid")
-        g.attrs.update(origin=m.grid.origin, dx=m.grid.dx, cells=m.grid.cells, units="m")
-        mat = f.create_group("materials")
-        mat.attrs["names"] = list(m.materials.names)
-        for name, unit in (("youngs_modulus", "Pa"), ("poissons_ratio", "1"),
-                           ("density", "kg/m^3")):
-            self._data(mat, name, np.asarray(getattr(m.materials, name)), unit)
-        part = f.create_group("particles")
-        self._data(part, "material", np.asarray(s.material), "1")
-        self._data(part, "body", setup.body_id, "1")
-        self._data(part, "mass", np.asarray(s.mass), _units_2d("kg", dim))
-        f.create_group("bodies").attrs["names"] = list(setup.bodies)
-        self.diag = f.create_group("diagnostics")
-        self.snap = f.create_group("snapshots")
-        self.f.flush()
+        cfg.attrs["config_json"] = json.dumps(config, sort_keys=True)
 
     def _data(self, group, name, value, unit, growable=False):
         value = np.asarray(value)
@@ -110,6 +91,39 @@ class RunWriter:
         ds.resize(n + value.shape[0], axis=0)
         ds[n:] = value
 
+    def close(self, status: str) -> None:
+        if not self.f:
+            return
+        self.f.attrs["status"] = status
+        self.f.attrs["complete"] = status == "complete"
+        self.f.close()
+
+
+class RunWriter(_Writer):
+    """Appends MPM diagnostics and snapshots, flushing after every chunk."""
+
+    def __init__(self, path, setup, scenario: str, version: str):
+        super().__init__(path, "mpm", scenario, version, setup.config)
+        f, m, s = self.f, setup.model, setup.state.particles
+        dim = m.dim
+        self.dim = dim
+        f.attrs.update(steps_total=setup.n_steps, steps_done=0, dt=m.dt, dim=dim)
+        g = f.create_group("grid")
+        g.attrs.update(origin=m.grid.origin, dx=m.grid.dx, cells=m.grid.cells, units="m")
+        mat = f.create_group("materials")
+        mat.attrs["names"] = list(m.materials.names)
+        for name, unit in (("youngs_modulus", "Pa"), ("poissons_ratio", "1"),
+                           ("density", "kg/m^3")):
+            self._data(mat, name, np.asarray(getattr(m.materials, name)), unit)
+        part = f.create_group("particles")
+        self._data(part, "material", np.asarray(s.material), "1")
+        self._data(part, "body", setup.body_id, "1")
+        self._data(part, "mass", np.asarray(s.mass), _units_2d("kg", dim))
+        f.create_group("bodies").attrs["names"] = list(setup.bodies)
+        self.diag = f.create_group("diagnostics")
+        self.snap = f.create_group("snapshots")
+        self.f.flush()
+
     DIAG_UNITS = {"time": "s", "kinetic_energy": "J", "strain_energy": "J",
                   "momentum": "kg m/s", "mass": "kg", "body_momentum": "kg m/s"}
 
@@ -129,12 +143,49 @@ class RunWriter:
         self.f.attrs["steps_done"] = steps_done
         self.f.flush()
 
-    def close(self, status: str) -> None:
-        if not self.f:
-            return
-        self.f.attrs["status"] = status
-        self.f.attrs["complete"] = status == "complete"
-        self.f.close()
+
+
+class OrbitWriter(_Writer):
+    """Writes the outcome of a test-particle propagation chunk by chunk."""
+
+    OUTCOME_UNITS = {"fate": "1", "class": "1", "t": "s", "r": "m", "v": "m/s",
+                     "capture_weight": "1", "a": "m", "e": "1", "i": "rad", "raan": "rad",
+                     "argp": "rad", "true_anomaly": "rad", "mean_anomaly": "rad",
+                     "periapsis": "m", "apoapsis": "m", "a_eq": "m", "energy": "J/kg",
+                     "steps": "1"}
+
+    def __init__(self, path, setup, scenario: str, version: str, fates, classes):
+        super().__init__(path, "orbits", scenario, version, setup.config)
+        f = self.f
+        f.attrs.update(particles_total=len(setup.mass), particles_done=0)
+        ini = f.create_group("initial")
+        self._data(ini, "r", setup.r0, "m")
+        self._data(ini, "v", setup.v0, "m/s")
+        self._data(ini, "mass", setup.mass, "kg")
+        self.out = f.create_group("outcome")
+        self.out.attrs["fates"] = list(fates)
+        self.out.attrs["classes"] = list(classes)
+        f.flush()
+
+    def append(self, rows: dict) -> None:
+        for k, v in rows.items():
+            self._append(self.out, k, v, self.OUTCOME_UNITS[k])
+        self.f.attrs["particles_done"] = self.out["class"].shape[0]
+        self.f.flush()
+
+    def write_fragments(self, frags, linking_length: float) -> None:
+        g = self.f.create_group("fragments")
+        g.attrs["linking_length"] = linking_length
+        g.attrs["linking_length_units"] = "m"
+        cols = {"count": ([f.count for f in frags], "1"), "mass": ([f.mass for f in frags], "kg"),
+                "r": (np.reshape([f.r for f in frags], (-1, 3)), "m"),
+                "v": (np.reshape([f.v for f in frags], (-1, 3)), "m/s")}
+        for key, unit in (("a", "m"), ("e", "1"), ("i", "rad"), ("a_eq", "m"),
+                          ("periapsis", "m"), ("apoapsis", "m")):
+            cols[key] = ([f.elements[key] for f in frags], unit)
+        for k, (v, unit) in cols.items():
+            self._data(g, k, np.asarray(v, float if k != "count" else int), unit)
+        self.f.flush()
 
 
 def read(path) -> h5py.File:

@@ -7,6 +7,10 @@
 * an ``int`` ``c``: ``equinox.internal.scan(kind="checkpointed")``, online treeverse with ``c``
   stored states, so reverse-mode memory is bounded by ``c`` states whatever the number of
   steps, for a logarithmic number of recomputations.
+* ``"sqrt"``: two-level checkpointing with blocks of ``k = ceil(sqrt(n))`` steps: the
+  state entering every block is stored, and a block being differentiated stores the state
+  entering each of its steps.  Memory is about ``2 sqrt(n)`` states; each step is
+  recomputed twice.  The cheapest bounded-memory choice when ``n`` is known.
 * ``"all"``: checkpoint every step (memory linear in steps; no recomputation beyond one
   step).
 
@@ -19,16 +23,40 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, Literal
 
+import math
+
 import equinox.internal as eqxi
 import jax
 
-Checkpoints = None | int | Literal["all"]
+Checkpoints = None | int | Literal["all", "sqrt"]
 
 
 def _scan(body, init, length: int, checkpoints: Checkpoints):
     if checkpoints is None:
         return jax.lax.scan(body, init, None, length=length)
+    if checkpoints == "sqrt":
+        return _two_level(body, init, length)
+    if not (checkpoints == "all" or (isinstance(checkpoints, int) and checkpoints >= 1)):
+        raise ValueError(f"checkpoints = {checkpoints!r} is invalid: must be None, an int >= 1, "
+                         "'sqrt' or 'all'")
     return eqxi.scan(body, init, None, length=length, kind="checkpointed", checkpoints=checkpoints)
+
+
+def _two_level(body, init, length: int):
+    k = max(1, math.ceil(math.sqrt(length)))
+    blocks, rest = divmod(length, k)
+    step = jax.checkpoint(body)
+
+    @jax.checkpoint
+    def block(c, _):
+        return jax.lax.scan(step, c, None, length=k)
+
+    carry, ys = jax.lax.scan(block, init, None, length=blocks)
+    ys = jax.tree.map(lambda y: y.reshape((blocks * k,) + y.shape[2:]), ys)
+    if rest:
+        carry, tail = jax.lax.scan(step, carry, None, length=rest)
+        ys = jax.tree.map(lambda a, b: jax.numpy.concatenate([a, b]), ys, tail)
+    return carry, ys
 
 
 def repeated(step: Callable[[Any], Any], n: int, checkpoints: Checkpoints = None):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -96,11 +94,3 @@ def small_grid(dim: int, cells: int = 5, dx: float = 0.25, origin: float = -0.5)
 def elastic(E: float = 1.0e4, nu: float = 0.3, rho: float = 1000.0, dtype=jnp.float64):
     return jaxmpm.LinearElastic(E, nu, rho, dtype=dtype)
 
-
-@contextlib.contextmanager
-def standard_promotion():
-    """``jax_numpy_dtype_promotion = 'standard'`` inside; for module-scoped fixtures, where the
-    ``standard_promotion`` marker (see conftest.py) cannot reach.  Workaround for the
-    int32/int64 mixing bug of ``jaxmpm.grid.stencil`` only."""
-    with jax.numpy_dtype_promotion("standard"):
-        yield

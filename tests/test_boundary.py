@@ -2,10 +2,11 @@
 
 import itertools
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import assume, given
+from hypothesis import given
 from hypothesis import strategies as st
 
 import jaxmpm
@@ -14,17 +15,19 @@ from jaxmpm.boundary import BoxWalls, ReflectingSphere, project
 from helpers import elastic, small_grid
 
 EPS = np.finfo(np.float64).eps
-COMPONENT = st.floats(-1e3, 1e3)
+# No values near the subnormal range: XLA on the CPU flushes subnormals to zero.
+COMPONENT = st.one_of(st.just(0.0), st.floats(1e-6, 1e3), st.floats(-1e3, -1e-6))
+UNIT = st.one_of(st.just(0.0), st.floats(1e-3, 1.0), st.floats(-1.0, -1e-3))
 
 
 @st.composite
 def velocities_and_normals(draw, dim):
     n = 6
     v = np.array([[draw(COMPONENT) for _ in range(dim)] for _ in range(n)])
-    raw = np.array([[draw(st.floats(-1, 1)) for _ in range(dim)] for _ in range(n)])
+    raw = np.array([[draw(UNIT) for _ in range(dim)] for _ in range(n)])
     norm = np.linalg.norm(raw, axis=-1, keepdims=True)
-    assume(np.all(norm > 0.1))
-    return v, raw / norm
+    raw = np.where(norm > 0.1, raw, np.eye(dim)[0])  # too short to normalise: use e_x
+    return v, raw / np.linalg.norm(raw, axis=-1, keepdims=True)
 
 
 def _proj(kind, v, n):
@@ -56,9 +59,11 @@ def test_project_semantics(dim, data):
                                atol=_tol(v).max())
 
     sep = _proj("separate", v, n)
-    leaving = vn >= 0
+    # classify with a margin: XLA may round v . n differently (e.g. with an FMA) from NumPy
+    leaving, entering = vn > _tol(v), vn < -_tol(v)
     np.testing.assert_array_equal(sep[leaving], v[leaving])  # motion out of the obstacle kept
-    entering = ~leaving
+    grazing = ~leaving & ~entering
+    np.testing.assert_allclose(sep[grazing], v[grazing], rtol=0, atol=_tol(v).max())
     assert np.all(np.abs(np.sum(sep[entering] * n[entering], -1)) <= _tol(v[entering]))
     np.testing.assert_allclose(sep[entering], slip[entering], rtol=0, atol=_tol(v).max())
 
@@ -123,7 +128,6 @@ def test_reflecting_sphere_at_its_centre_is_finite_and_untouched():
     np.testing.assert_array_equal(np.asarray(out), np.asarray(v))
 
 
-@pytest.mark.standard_promotion  # step -> stencil raises under 'strict' (library bug)
 def test_step_applies_the_sphere_to_particles():
     grid = jaxmpm.Grid((-1.0, -1.0), 0.25, (8, 8))
     rng = np.random.default_rng(5)
@@ -132,13 +136,15 @@ def test_step_applies_the_sphere_to_particles():
     p = jaxmpm.particles(x, v, 1.0, 0.01, dtype=jnp.float64)
     sphere = ReflectingSphere(jnp.asarray([0.0, 0.0]), jnp.asarray(0.4))
     model = jaxmpm.mpm_model(grid, elastic(), p, boundaries=(sphere,))
-    q = jaxmpm.step(model, jaxmpm.init_state(p)).particles
+    q = eqx.filter_jit(jaxmpm.step)(model, jaxmpm.init_state(p)).particles
     xq, vq = np.asarray(q.x), np.asarray(q.v)
     r = np.linalg.norm(xq, axis=-1)
     inside = r < 0.4
     assert inside.sum() >= 10
     vr = np.sum(vq * xq, -1) / r
-    assert np.all(vr[inside] >= -_tol(vq[inside]))  # no particle moves further into the sphere
+    # no particle moves further into the sphere: the projection removed a radial component of
+    # up to the largest speed, so what is left of it is round-off of that speed
+    assert np.all(vr[inside] >= -64 * EPS * np.abs(v).max())
     assert np.all(vr[~inside] < 0)  # outside, the inward motion is still there
 
 

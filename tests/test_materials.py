@@ -2,6 +2,7 @@
 
 import math
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -19,7 +20,9 @@ EPS = np.finfo(np.float64).eps
 # (~ 1 / (1 + nu) or 1 / (1 - 2 nu)) stays below ~1e4 and eigenvalue round-off (eps ||C||)
 # cannot reach the smallest eigenvalue.  The open-interval ends are tested for rejection below.
 YOUNG = st.floats(1e-3, 1e9)
-POISSON = st.floats(-0.999, 0.499)
+# |nu| is 0 or > 1e-100 so that lam ~ E nu times a strain stays far from the subnormal range,
+# which XLA on the CPU flushes to zero.
+POISSON = st.floats(-0.999, 0.499).filter(lambda v: v == 0 or abs(v) > 1e-100)
 
 
 def analytic_eigenvalues(E, nu, dim):
@@ -196,7 +199,6 @@ def test_linear_elastic_rejects_mismatched_shapes():
         jaxmpm.LinearElastic([1e6, 2e6], [0.3], [1e3, 1e3], dtype=jnp.float64)
 
 
-@pytest.mark.standard_promotion  # step -> stencil raises under 'strict' (library bug)
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("scheme", ["musl", "usf"])
 def test_zero_stress_at_rest(dim, scheme):
@@ -207,7 +209,7 @@ def test_zero_stress_at_rest(dim, scheme):
     model = jaxmpm.mpm_model(grid, elastic(), p, scheme=scheme)
     s = jaxmpm.init_state(p)
     for _ in range(2):
-        s = jaxmpm.step(model, s)
+        s = eqx.filter_jit(jaxmpm.step)(model, s)
     q = s.particles
     assert np.all(np.asarray(q.stress) == 0.0)
     assert np.all(np.asarray(q.v) == 0.0)

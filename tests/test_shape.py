@@ -18,9 +18,6 @@ from jaxmpm.grid import stencil
 
 EPS = np.finfo(np.float64).eps
 
-# see conftest.py: stencil raises under 'strict' promotion (library bug), so the property
-# tests run under 'standard'; test_stencil_under_strict_promotion tracks the bug itself.
-STANDARD = pytest.mark.standard_promotion
 
 
 @st.composite
@@ -53,7 +50,6 @@ def node_positions_of(grid, index):
 DIMS = pytest.mark.parametrize("dim", [2, 3])
 
 
-@STANDARD
 @DIMS
 @given(data=st.data())
 def test_partition_of_unity_and_range(dim, data):
@@ -67,7 +63,6 @@ def test_partition_of_unity_and_range(dim, data):
     assert np.all(N >= 0.0) and np.all(N <= 1.0)
 
 
-@STANDARD
 @DIMS
 @given(data=st.data())
 def test_linear_reproduction(dim, data):
@@ -80,7 +75,6 @@ def test_linear_reproduction(dim, data):
     np.testing.assert_allclose(recon, x, rtol=0, atol=atol)
 
 
-@STANDARD
 @DIMS
 @given(data=st.data())
 def test_gradient_sums(dim, data):
@@ -98,7 +92,6 @@ def test_gradient_sums(dim, data):
                                atol=atol)
 
 
-@STANDARD
 @DIMS
 @given(data=st.data())
 def test_indices_are_the_cell_nodes(dim, data):
@@ -125,7 +118,6 @@ def test_indices_are_the_cell_nodes(dim, data):
     np.testing.assert_allclose(np.asarray(s.dN), ref_dN, rtol=0, atol=tol / grid.dx)
 
 
-@STANDARD
 @DIMS
 @given(data=st.data())
 def test_dN_is_the_jacobian_of_N(dim, data):
@@ -137,7 +129,6 @@ def test_dN_is_the_jacobian_of_N(dim, data):
     np.testing.assert_allclose(np.asarray(dN), np.asarray(jac), rtol=0, atol=16 * EPS / grid.dx)
 
 
-@STANDARD
 @DIMS
 def test_particle_on_a_node(dim):
     """A particle exactly on an interior node gets N = 1 there and 0 at the other nodes."""
@@ -151,17 +142,13 @@ def test_particle_on_a_node(dim):
     assert np.all(np.delete(N, k) == 0.0)
 
 
-@pytest.mark.xfail(
-    strict=True, raises=jax.dtypes.TypePromotionError,
-    reason="library bug: grid.stencil clips an int32 cell index with jnp.asarray(grid.cells), "
-           "which is int64 under x64, so it raises under jax_numpy_dtype_promotion='strict' "
-           "(and the node index dtype depends on the x64 flag)")
 @DIMS
-def test_stencil_under_strict_promotion(dim):
+def test_stencil_dtypes(dim):
+    """Under strict promotion (conftest.py) the stencil mixes no dtypes, and the weights keep the
+    dtype of the positions (regression: the cell clip once mixed int32 with the int64 of
+    jnp.asarray(grid.cells), which raised here)."""
     grid = jaxmpm.Grid((0.0,) * dim, 0.5, (4,) * dim)
-    x = jnp.full((3, dim), 0.7)
-    s = stencil(grid, x)  # raises TypePromotionError while the bug is there
-    with jax.numpy_dtype_promotion("standard"):
-        ref = stencil(grid, x)
-    np.testing.assert_array_equal(np.asarray(s.index), np.asarray(ref.index))
-    np.testing.assert_array_equal(np.asarray(s.N), np.asarray(ref.N))
+    for dtype in (jnp.float32, jnp.float64):
+        s = stencil(grid, jnp.full((3, dim), 0.7, dtype))
+        assert s.N.dtype == dtype and s.dN.dtype == dtype
+        assert jnp.issubdtype(s.index.dtype, jnp.integer)

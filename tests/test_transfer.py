@@ -19,9 +19,6 @@ from helpers import assert_tree_allclose, elastic, random_particles, small_grid
 
 RTOL = 1e-12  # see the module docstring
 
-# stencil, and so every transfer, raises under 'strict' promotion (library bug; conftest.py)
-pytestmark = pytest.mark.standard_promotion
-
 DIMS = pytest.mark.parametrize("dim", [2, 3])
 SEEDS = pytest.mark.parametrize("seed", [0, 1])
 
@@ -144,7 +141,7 @@ def test_transfers_and_step_keep_the_dtype(dim, dtype):
     _, p, model = setup(dim, 0, stress=50.0, dtype=dtype)
     m, mom = nodal_mass_momentum(model, p)
     assert m.dtype == dtype and mom.dtype == dtype
-    s1 = jaxmpm.step(model, jaxmpm.init_state(p))
+    s1 = eqx.filter_jit(jaxmpm.step)(model, jaxmpm.init_state(p))
     for name in ("x", "v", "mass", "volume", "stress"):
         assert getattr(s1.particles, name).dtype == dtype, name
     assert s1.time.dtype == dtype

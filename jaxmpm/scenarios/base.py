@@ -139,7 +139,8 @@ class Scenario:
     name: str
     summary: str
     parameters: tuple[Parameter, ...]
-    builder: Callable[[dict[str, Any]], Setup] = field(repr=False)
+    builder: Callable[[dict[str, Any]], Any] = field(repr=False)
+    kind: str = "mpm"  # "mpm" (an MPM Setup) or "orbits" (an OrbitSetup)
 
     def parameter(self, key: str) -> Parameter:
         for p in self.parameters:

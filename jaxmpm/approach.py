@@ -1,0 +1,177 @@
+"""The impactor's approach: two-body motion to the collision zone, with an exact entry event.
+
+The impactor is given by its state at first contact with the planet: impact angle ``theta``
+from the local horizontal, speed ``v_c``, azimuth ``psi`` (direction of the horizontal
+velocity, clockwise from north), and the contact point (latitude, longitude), plus its mass
+``m`` and density ``rho`` (radius ``r_i = (3 m / (4 pi rho))^(1/3)``; never mass and radius
+independently, see REFERENCE.md on the seed's Table 2).  At contact the impactor's centre is
+at ``(R + r_i) u`` (``u`` the unit vector to the contact point) with velocity
+``v_c (cos(theta) h - sin(theta) u)``, ``h`` the horizontal unit vector along ``psi``.
+
+The relative motion of impactor and planet is a Kepler problem with ``mu = G (M + m)``
+(planet-centred frame).  :func:`approach` integrates it with diffrax backward from contact to
+the start distance, then forward from there until the impactor's sphere enters the
+collision zone (a sphere of radius ``zone_radius`` about the contact point): a continuous
+``diffrax.Event`` located by a root finder, so the entry time and state are exact and
+differentiable.  Times are measured from first contact (``t = 0``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Float
+
+from .constants import SI
+from .errors import ConfigError, require
+
+
+class Impactor(eqx.Module):
+    """Differentiable impact parameters (SI, radians)."""
+
+    angle: Float[Array, ""]  # impact angle from the local horizontal, (0, pi/2]
+    speed: Float[Array, ""]  # speed at first contact [m/s]
+    azimuth: Float[Array, ""]  # direction of the horizontal velocity, clockwise from north
+    mass: Float[Array, ""]  # [kg]
+    density: Float[Array, ""]  # [kg/m^3]
+    latitude: Float[Array, ""]  # of the contact point [rad]
+    longitude: Float[Array, ""]  # [rad]
+
+
+def impactor(angle, speed, mass, density, azimuth=0.0, latitude=0.0, longitude=0.0) -> Impactor:
+    """Build and check an :class:`Impactor` (angles in radians, or astropy Quantities)."""
+    import astropy.units as u
+
+    from .constants import to_si
+
+    vals = dict(angle=to_si(angle, u.rad, "angle"), speed=to_si(speed, u.m / u.s, "speed"),
+                mass=to_si(mass, u.kg, "mass"), density=to_si(density, u.kg / u.m**3, "density"),
+                azimuth=to_si(azimuth, u.rad, "azimuth"),
+                latitude=to_si(latitude, u.rad, "latitude"),
+                longitude=to_si(longitude, u.rad, "longitude"))
+    require(0 < vals["angle"] <= math.pi / 2 + 1e-15, "angle", vals["angle"],
+            "in (0, pi/2] rad, i.e. (0 deg, 90 deg]")
+    require(vals["speed"] > 0, "speed", vals["speed"], "> 0 [m/s]")
+    require(vals["mass"] > 0, "mass", vals["mass"], "> 0 [kg]")
+    require(vals["density"] > 0, "density", vals["density"], "> 0 [kg/m^3]")
+    require(abs(vals["latitude"]) <= math.pi / 2, "latitude", vals["latitude"],
+            "in [-pi/2, pi/2] rad")
+    return Impactor(**{k: jnp.asarray(v, jnp.float64) for k, v in vals.items()})
+
+
+def impactor_radius(mass, density):
+    """``r_i = (3 m / (4 pi rho))^(1/3)`` [m]."""
+    return (3 * mass / (4 * jnp.pi * density)) ** (1 / 3)
+
+
+def local_frame(latitude, longitude):
+    """Unit vectors (up, north, east) at a point of the planet (z = rotation axis)."""
+    cl, sl, co, so = jnp.cos(latitude), jnp.sin(latitude), jnp.cos(longitude), jnp.sin(longitude)
+    up = jnp.stack([cl * co, cl * so, sl])
+    north = jnp.stack([-sl * co, -sl * so, cl])
+    east = jnp.stack([-so, co, jnp.zeros_like(co)])
+    return up, north, east
+
+
+def contact_state(imp: Impactor, planet_radius: float = SI["mars_radius"]):
+    """Impactor centre position and velocity at first contact (planet-centred) [m, m/s]."""
+    up, north, east = local_frame(imp.latitude, imp.longitude)
+    h = jnp.cos(imp.azimuth) * north + jnp.sin(imp.azimuth) * east
+    r = (planet_radius + impactor_radius(imp.mass, imp.density)) * up
+    v = imp.speed * (jnp.cos(imp.angle) * h - jnp.sin(imp.angle) * up)
+    return r, v
+
+
+class Approach(NamedTuple):
+    start_time: Array  # [s], negative: before first contact
+    start_r: Array
+    start_v: Array
+    entry_time: Array  # when the impactor's sphere enters the collision zone [s]
+    entry_r: Array
+    entry_v: Array
+
+
+def _kepler(t, y, mu):
+    r, v = y
+    return v, -mu * r / jnp.sum(r * r) ** 1.5
+
+
+_SOLVER = diffrax.Dopri8()
+_ROOT = optx.Bisection(rtol=1e-13, atol=1e-9, expand_if_necessary=True)  # robust at grazing crossings
+
+
+def _solve(y0, t0, t1, mu, cond, rtol):
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(_kepler), _SOLVER, t0, t1, (t1 - t0) / 1000, y0, args=mu,
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol * 1e-3),
+        event=diffrax.Event(cond, root_finder=_ROOT), saveat=diffrax.SaveAt(t1=True),
+        max_steps=100_000)
+
+
+def approach(imp: Impactor, *, start_distance: float, zone_radius: float,
+             planet_radius: float = SI["mars_radius"], planet_mass: float = SI["mars_mass"],
+             rtol: float = 1e-12, max_time: float = 30 * 86400.0) -> Approach:
+    """The approach from ``start_distance`` (from the planet centre) [m] to zone entry.
+
+    ``zone_radius`` [m] is the radius of the collision zone about the contact point.
+    Refused before anything compiles if the start point would lie inside the zone.
+    Differentiable with respect to every field of ``imp``.
+    """
+    _check(start_distance, zone_radius, planet_radius, imp)
+    mu = SI["G"] * (planet_mass + imp.mass)
+    r_c, v_c = contact_state(imp, planet_radius)
+    site = planet_radius * r_c / jnp.linalg.norm(r_c)
+    r_i = impactor_radius(imp.mass, imp.density)
+
+    def at_start(t, y, args, **kw):
+        return jnp.sqrt(jnp.sum(y[0] ** 2)) - start_distance
+
+    back = _solve((r_c, v_c), 0.0, -max_time, mu, at_start, rtol)
+    t_s = back.ts[-1]
+    y_s = (back.ys[0][-1], back.ys[1][-1])
+
+    def at_zone(t, y, args, **kw):
+        return jnp.sqrt(jnp.sum((y[0] - site) ** 2)) - (zone_radius + r_i)
+
+    fwd = _solve(y_s, t_s, 0.0, mu, at_zone, rtol)
+    r_s, v_s = eqx.error_if(y_s, ~back.event_mask,
+                            "jaxmpm: the orbit never reaches start_distance before max_time "
+                            "(a bound orbit whose apoapsis is below it?)")
+    return Approach(start_time=t_s, start_r=r_s, start_v=v_s, entry_time=fwd.ts[-1],
+                    entry_r=fwd.ys[0][-1], entry_v=fwd.ys[1][-1])
+
+
+def _check(start_distance, zone_radius, planet_radius, imp):
+    """Checks on concrete inputs, before tracing; skipped for traced impactors (under jit the
+    impactor radius is not known, but the static distances were checked by the caller)."""
+    require(zone_radius > 0, "zone_radius", zone_radius, "> 0 [m]")
+    try:
+        r_i = float(impactor_radius(imp.mass, imp.density))
+    except (TypeError, jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        r_i = 0.0
+    if start_distance <= planet_radius + 2 * r_i + 2 * zone_radius:
+        raise ConfigError(
+            f"start_distance = {start_distance!r} m is invalid: the start point must lie outside "
+            f"the collision zone, i.e. start_distance > planet radius + zone diameter + impactor "
+            f"diameter = {planet_radius + 2 * r_i + 2 * zone_radius:.6g} m")
+
+
+def contact_from_start(imp: Impactor, start: Approach, planet_radius: float = SI["mars_radius"],
+                       planet_mass: float = SI["mars_mass"], rtol: float = 1e-12):
+    """Integrate forward from the start point to first contact (``|r| = R + r_i``): the
+    check that the approach meets the requested contact state."""
+    mu = SI["G"] * (planet_mass + imp.mass)
+    r_i = impactor_radius(imp.mass, imp.density)
+
+    def at_contact(t, y, args, **kw):
+        return jnp.sqrt(jnp.sum(y[0] ** 2)) - (planet_radius + r_i)
+
+    sol = _solve((start.start_r, start.start_v), start.start_time, 30 * 86400.0, mu, at_contact,
+                 rtol)
+    return sol.ts[-1], sol.ys[0][-1], sol.ys[1][-1]
