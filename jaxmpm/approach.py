@@ -103,25 +103,27 @@ def _kepler(t, y, mu):
 
 
 _SOLVER = diffrax.Dopri8()
-_ROOT = optx.Bisection(rtol=1e-13, atol=1e-9, expand_if_necessary=True)  # robust at grazing crossings
+_ROOT = optx.Bisection(rtol=1e-12, atol=1e-7, expand_if_necessary=True)  # robust at grazing crossings
 
 
-def _solve(y0, t0, t1, mu, cond, rtol):
+def _solve(y0, t0, t1, mu, cond, rtol, adjoint=None):
     return diffrax.diffeqsolve(
         diffrax.ODETerm(_kepler), _SOLVER, t0, t1, (t1 - t0) / 1000, y0, args=mu,
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol * 1e-3),
         event=diffrax.Event(cond, root_finder=_ROOT), saveat=diffrax.SaveAt(t1=True),
-        max_steps=100_000)
+        max_steps=100_000, adjoint=adjoint or diffrax.RecursiveCheckpointAdjoint())
 
 
 def approach(imp: Impactor, *, start_distance: float, zone_radius: float,
              planet_radius: float = SI["mars_radius"], planet_mass: float = SI["mars_mass"],
-             rtol: float = 1e-12, max_time: float = 30 * 86400.0) -> Approach:
+             rtol: float = 1e-12, max_time: float = 30 * 86400.0,
+             adjoint: diffrax.AbstractAdjoint | None = None) -> Approach:
     """The approach from ``start_distance`` (from the planet centre) [m] to zone entry.
 
     ``zone_radius`` [m] is the radius of the collision zone about the contact point.
     Refused before anything compiles if the start point would lie inside the zone.
-    Differentiable with respect to every field of ``imp``.
+    Differentiable with respect to every field of ``imp``: reverse mode by default, forward
+    mode (``jax.jvp``, ``jacfwd``) with ``adjoint=diffrax.ForwardMode()``.
     """
     _check(start_distance, zone_radius, planet_radius, imp)
     mu = SI["G"] * (planet_mass + imp.mass)
@@ -132,14 +134,14 @@ def approach(imp: Impactor, *, start_distance: float, zone_radius: float,
     def at_start(t, y, args, **kw):
         return jnp.sqrt(jnp.sum(y[0] ** 2)) - start_distance
 
-    back = _solve((r_c, v_c), 0.0, -max_time, mu, at_start, rtol)
+    back = _solve((r_c, v_c), 0.0, -max_time, mu, at_start, rtol, adjoint)
     t_s = back.ts[-1]
     y_s = (back.ys[0][-1], back.ys[1][-1])
 
     def at_zone(t, y, args, **kw):
         return jnp.sqrt(jnp.sum((y[0] - site) ** 2)) - (zone_radius + r_i)
 
-    fwd = _solve(y_s, t_s, 0.0, mu, at_zone, rtol)
+    fwd = _solve(y_s, t_s, 0.0, mu, at_zone, rtol, adjoint)
     r_s, v_s = eqx.error_if(y_s, ~back.event_mask,
                             "jaxmpm: the orbit never reaches start_distance before max_time "
                             "(a bound orbit whose apoapsis is below it?)")

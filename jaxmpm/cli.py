@@ -59,11 +59,17 @@ def cmd_run(args) -> int:
     config = scenario.config(_parse_sets(args.set))
     check_writable(args.out)
     setup = scenario.builder(config)  # may raise ConfigError (e.g. dt above the CFL limit)
-    from .driver import run
+    from .driver import run, run_orbits
 
-    signal.signal(signal.SIGTERM, _sigterm_to_interrupt)
+    import threading
+
+    # SIGTERM ends a run like Ctrl-C (the file keeps every finished chunk); handlers can
+    # only be installed from the main thread
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt) if main_thread else None
+    runner = run_orbits if scenario.kind == "orbits" else run
     try:
-        run(setup, args.out, scenario.name, progress=not args.quiet)
+        runner(setup, args.out, scenario.name, progress=not args.quiet)
     except KeyboardInterrupt:
         print(f"jaxmpm: interrupted; {args.out} keeps every finished chunk "
               "(status = interrupted)", file=sys.stderr)
@@ -75,6 +81,9 @@ def cmd_run(args) -> int:
         print(f"jaxmpm: run failed: {msg[0] if msg else type(e).__name__} "
               f"({args.out} keeps the steps before the failure)", file=sys.stderr)
         return 1
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     print(f"wrote {args.out}")
     return 0
 
@@ -85,6 +94,8 @@ def cmd_info(args) -> int:
     from .io import read
 
     with read(args.file) as f:
+        if f.attrs.get("kind", "mpm") == "orbits":
+            return _info_orbits(args.file, f)
         a = f.attrs
         cfg = json.loads(f["config"].attrs["config_json"])
         print(f"file:        {args.file} (schema {int(a['schema_version'])}, jaxmpm "
@@ -122,6 +133,43 @@ def cmd_info(args) -> int:
                 print(f"body {name}: centre-of-mass velocity "
                       f"{np.array2string(bm[0, b] / mb, precision=4)} -> "
                       f"{np.array2string(bm[-1, b] / mb, precision=4)} m/s")
+    return 0
+
+
+def _info_orbits(path, f) -> int:
+    import numpy as np
+
+    from .capture import Fragment, moon_table
+
+    a = f.attrs
+    cfg = json.loads(f["config"].attrs["config_json"])
+    print(f"file:        {path} (schema {int(a['schema_version'])}, jaxmpm {a['jaxmpm_version']})")
+    print(f"scenario:    {a['scenario']}   status: {a['status']}")
+    print(f"particles:   {int(a['particles_done'])} of {int(a['particles_total'])} propagated "
+          f"for {cfg['t_end']:.6g} s (J2 {'on' if cfg['j2'] else 'off'}, rtol {cfg['rtol']:g})")
+    print("config:      " + ", ".join(f"{k}={v}" for k, v in sorted(cfg.items())))
+    out = f["outcome"]
+    if "class" not in out:
+        print("outcome:     (no chunk finished)")
+        return 0
+    cls, mass = out["class"][:], f["initial/mass"][: out["class"].shape[0]]
+    names = [str(c) for c in out.attrs["classes"]]
+    total = mass.sum()
+    for k, name in enumerate(names):
+        m = mass[cls == k].sum()
+        print(f"{name + ':':<13}{int((cls == k).sum()):>8d} particles, {m:.4g} kg "
+              f"({100 * m / total:.3g} % of the mass)")
+    if "fragments" in f:
+        g = f["fragments"]
+        frags = [Fragment(int(g["count"][k]), float(g["mass"][k]), g["r"][k], g["v"][k],
+                          {key: float(g[key][k]) for key in
+                           ("a", "e", "i", "a_eq", "periapsis", "apoapsis")})
+                 for k in range(g["mass"].shape[0])]
+        print(f"fragments:   {len(frags)} (friends-of-friends, linking length "
+              f"{float(g.attrs['linking_length']):.4g} m); largest:")
+        print(moon_table(frags))
+    else:
+        print("fragments:   not computed (run incomplete)")
     return 0
 
 

@@ -103,12 +103,14 @@ def _vector_field(t, y, gravity):
 def fly(gravity: PlanetGravity, r0, v0, t0, t1, *, surface_radius: float,
         escape_radius: float, rtol: float = 1e-10, atol: float = 1e-6,
         solver: diffrax.AbstractSolver | None = None, max_steps: int = 100_000,
-        saveat_ts=None, throw: bool = True) -> Flight:
+        saveat_ts=None, throw: bool = True,
+        adjoint: diffrax.AbstractAdjoint | None = None) -> Flight:
     """Propagate particles from ``(r0, v0)`` at ``t0`` to ``t1`` [s] (batched over leading
     axes by ``vmap``), each stopping when it re-impacts (``|r| = surface_radius``, located by
     a root finder) or escapes (unbound and ``|r| > escape_radius``).
 
-    Adaptive Dopri8 by default (``rtol``, ``atol`` in m and m/s); differentiable.
+    Adaptive Dopri8 by default (``rtol``, ``atol`` in m and m/s).  Differentiable: reverse
+    mode by default, forward mode with ``adjoint=diffrax.ForwardMode()``.
     """
     solver = diffrax.Dopri8() if solver is None else solver
     R, Resc = float(surface_radius), float(escape_radius)
@@ -134,7 +136,8 @@ def fly(gravity: PlanetGravity, r0, v0, t0, t1, *, surface_radius: float,
             diffrax.ODETerm(_vector_field), solver, t0, t1, dt0, (r, v), args=gravity,
             stepsize_controller=controller, event=event, max_steps=max_steps,
             saveat=diffrax.SaveAt(t1=True) if saveat_ts is None else
-            diffrax.SaveAt(ts=saveat_ts, t1=True), throw=False)
+            diffrax.SaveAt(ts=saveat_ts, t1=True), throw=False,
+            adjoint=adjoint or diffrax.RecursiveCheckpointAdjoint())
         r1 = sol.ys[0][-1]
         low = jnp.sum(r1 * r1) < (0.5 * (R + Resc)) ** 2
         fate = jnp.where(sol.event_mask, jnp.where(low, REIMPACTED, ESCAPED), FLYING)
@@ -155,3 +158,34 @@ def fly(gravity: PlanetGravity, r0, v0, t0, t1, *, surface_radius: float,
             "or the step size collapsed); raise max_steps or loosen rtol"))
         out = out._replace(r=r)
     return out
+
+
+def propagate(gravity: PlanetGravity, r0, v0, ts, *, rtol: float = 1e-12, atol: float = 1e-6,
+              max_steps: int = 1_000_000):
+    """States at times ``ts`` [s] (``ts[0]`` is the start), no events; batched by vmap over
+    leading axes of ``r0``, ``v0``.  Returns ``(r, v)`` of shape ``(..., len(ts), 3)``."""
+    ts = jnp.asarray(ts, jnp.float64)
+    controller = diffrax.PIDController(rtol=rtol, atol=atol)
+
+    def one(r, v):
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(_vector_field), diffrax.Dopri8(), ts[0], ts[-1],
+                                  60.0, (r, v), args=gravity, stepsize_controller=controller,
+                                  saveat=diffrax.SaveAt(ts=ts), max_steps=max_steps)
+        return sol.ys
+
+    f = one
+    r0, v0 = jnp.asarray(r0, jnp.float64), jnp.asarray(v0, jnp.float64)
+    for _ in range(r0.ndim - 1):
+        f = jax.vmap(f)
+    return f(r0, v0)
+
+
+def j2_secular_rates(a, e, i, mu, j2, radius):
+    """Secular J2 rates of the node and of periapsis [rad/s] (e.g. Vallado eqs. 9-41, 9-42):
+
+    ``dOmega/dt = -3/2 n J2 (R/p)^2 cos i``, ``domega/dt = 3/4 n J2 (R/p)^2 (5 cos^2 i - 1)``.
+    """
+    n = np.sqrt(mu / a**3)
+    p = a * (1 - e**2)
+    k = n * j2 * (radius / p) ** 2
+    return -1.5 * k * np.cos(i), 0.75 * k * (5 * np.cos(i) ** 2 - 1)

@@ -124,7 +124,7 @@ def stencil(grid: Grid, x: Float[Array, "n dim"]) -> Stencil:
     )
     strides = np.cumprod((1,) + grid.shape[:0:-1])[::-1].astype(np.int32)  # C order
     node = base[:, None, :] + offsets[None]
-    index = jnp.sum(node * strides, axis=-1)
+    index = jnp.sum(node * strides, axis=-1, dtype=jnp.int32)
     return Stencil(index=index, N=N, dN=dN)
 
 

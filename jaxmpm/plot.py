@@ -119,11 +119,99 @@ def momentum_figure(f, path):
     plt.close(fig)
 
 
+def _ellipse_xy(el, n=256):
+    """Points of the Kepler ellipse of elements (dict of arrays) in the equatorial plane."""
+    from .orbits import Elements, state
+
+    nu = np.linspace(-np.pi, np.pi, n)
+    k = len(el["a_eq"])
+    rep = {key: np.repeat(np.asarray(el[key])[:, None], n, 1) for key in
+           ("a_eq", "e", "i", "raan", "argp")}
+    e = Elements(a=rep["a_eq"], e=rep["e"], i=rep["i"], raan=rep["raan"], argp=rep["argp"],
+                 true_anomaly=np.broadcast_to(nu, (k, n)), mean_anomaly=np.zeros((k, n)),
+                 periapsis=rep["a_eq"], apoapsis=rep["a_eq"], a_eq=rep["a_eq"],
+                 energy=np.zeros((k, n)))
+    r, _ = state(e, 1.0)  # the shape of the orbit does not depend on mu
+    return np.asarray(r)
+
+
+def orbits_figure(f, path, max_orbits: int = 300):
+    """Captured orbits (and where the others ended) in Mars's equatorial plane, to scale,
+    with Mars and the orbits of Phobos and Deimos."""
+    from .constants import MOONS, SI
+
+    out = f["outcome"]
+    cls = out["class"][:]
+    names = [str(c) for c in out.attrs["classes"]]
+    R = SI["mars_radius"] / 1e3
+    fig, axes = plt.subplots(1, 2, figsize=(13, 6.2))
+    for ax, extent in zip(axes, (30_000.0, None)):
+        ax.add_patch(plt.Circle((0, 0), R, color="#c1440e", zorder=3, label="Mars"))
+        for name, m, c in (("Phobos", MOONS["Phobos"], "k"), ("Deimos", MOONS["Deimos"], "0.4")):
+            a = m["a"].to("km").value
+            ax.add_patch(plt.Circle((0, 0), a, fill=False, ls="--", color=c, lw=1.2,
+                                    label=f"{name} orbit", zorder=4))
+        cap = np.nonzero(cls == 0)[0][:max_orbits]
+        if len(cap):
+            el = {k: out[k][:][cap] for k in ("a_eq", "e", "i", "raan", "argp")}
+            xy = _ellipse_xy(el) / 1e3
+            for k in range(len(cap)):
+                ax.plot(xy[k, :, 0], xy[k, :, 1], color="tab:blue", lw=0.4, alpha=0.5,
+                        label="captured orbits" if k == 0 else None)
+        r = out["r"][:] / 1e3
+        for k, colour in ((1, "tab:orange"), (2, "tab:green")):
+            sel = cls == k
+            if sel.any():
+                ax.scatter(r[sel, 0], r[sel, 1], s=3, color=colour,
+                           label=f"{names[k]} (final position)", zorder=5)
+        lim = extent or 1.1 * max(MOONS["Deimos"]["a"].to("km").value, float(np.abs(r).max()))
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [km]")
+        ax.set_ylabel("y [km]")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title("Mars equatorial plane (to scale)")
+    axes[1].set_title("all final positions")
+    fig.suptitle(f"{f.attrs['scenario']}: {int((cls == 0).sum())} captured, "
+                 f"{int((cls == 1).sum())} re-impacted, {int((cls == 2).sum())} escaped")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def elements_figure(f, path):
+    """Equivalent circular radius and eccentricity of the captured debris, with the moons."""
+    from .constants import MOONS
+
+    out = f["outcome"]
+    cap = out["class"][:] == 0
+    fig, ax = plt.subplots(figsize=(7, 5))
+    ax.scatter(out["a_eq"][:][cap] / 1e3, out["e"][:][cap], s=4, label="captured debris")
+    for name, m in MOONS.items():
+        ax.scatter([m["a"].to("km").value], [float(m["e"])], marker="*", s=150, label=name)
+    ax.set_xlabel("a_eq = h^2 / GM [km]")
+    ax.set_ylabel("eccentricity")
+    ax.legend()
+    ax.set_title(f"{f.attrs['scenario']}: captured orbits")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_run(path, out_dir) -> list[str]:
     """Write the standard figures of a run file into ``out_dir``; returns their paths."""
     os.makedirs(out_dir, exist_ok=True)
     written = []
     with read(path) as f:
+        if f.attrs.get("kind", "mpm") == "orbits":
+            if "class" not in f["outcome"]:
+                return written
+            for name, fn in (("orbits.png", orbits_figure), ("elements.png", elements_figure)):
+                p = os.path.join(out_dir, name)
+                fn(f, p)
+                written.append(p)
+            return written
         for name, fn in (("energy.png", energy_figure), ("velocities.png", momentum_figure),
                          ("snapshots_material.png", lambda f, p: snapshot_figure(f, p)),
                          ("snapshots_stress.png", lambda f, p: snapshot_figure(f, p, "stress"))):

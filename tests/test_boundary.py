@@ -6,13 +6,12 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import elastic, small_grid
 from hypothesis import given
 from hypothesis import strategies as st
 
 import jaxmpm
 from jaxmpm.boundary import BoxWalls, ReflectingSphere, project
-
-from helpers import elastic, small_grid
 
 EPS = np.finfo(np.float64).eps
 # No values near the subnormal range: XLA on the CPU flushes subnormals to zero.

@@ -29,6 +29,9 @@ def _keep_sigterm_handler():
     signal.signal(signal.SIGTERM, old)
 
 
+SIGTERM_HANDLERS = {}  # the SIGTERM handler before and after the run_file run
+
+
 @pytest.fixture(scope="module")
 def run_file(tmp_path_factory):
     """One complete small ``disks`` run, shared by the tests that read its file."""
@@ -36,6 +39,7 @@ def run_file(tmp_path_factory):
     old = signal.getsignal(signal.SIGTERM)
     try:
         rc = main(["run", "disks", "--out", str(path), *RUN_ARGS])
+        SIGTERM_HANDLERS.update(before=old, after=signal.getsignal(signal.SIGTERM))
     finally:
         signal.signal(signal.SIGTERM, old)
     assert rc == 0
@@ -93,6 +97,22 @@ def test_run_file_root_attributes(run_file):
         assert a["dim"] == 2
         assert a["steps_done"] == a["steps_total"] > 0
         assert a["jaxmpm_version"] == jaxmpm.__version__
+
+
+def test_run_leaves_the_sigterm_handler_as_it_found_it(run_file):
+    assert SIGTERM_HANDLERS["after"] == SIGTERM_HANDLERS["before"]
+
+
+def test_run_from_a_worker_thread_works(tmp_path):
+    import threading
+
+    out = {}
+    path = tmp_path / "thread.h5"
+    t = threading.Thread(target=lambda: out.update(rc=main(["run", "disks", "--out", str(path),
+                                                            *RUN_ARGS])))
+    t.start()
+    t.join()
+    assert out["rc"] == 0 and path.exists()
 
 
 def test_run_file_config_round_trips(run_file):

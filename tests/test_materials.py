@@ -6,13 +6,12 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import elastic, random_particles, small_grid
 from hypothesis import given
 from hypothesis import strategies as st
 
 import jaxmpm
 from jaxmpm.materials import lame, strain_to_voigt, voigt_stiffness, voigt_to_tensor
-
-from helpers import elastic, random_particles, small_grid
 
 EPS = np.finfo(np.float64).eps
 

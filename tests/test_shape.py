@@ -19,7 +19,6 @@ from jaxmpm.grid import stencil
 EPS = np.finfo(np.float64).eps
 
 
-
 @st.composite
 def grid_and_points(draw, dim, interior=False):
     """A random grid and 8 particles in it, each built as ``origin + (cell + frac) dx``.

@@ -10,12 +10,11 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_tree_allclose, elastic, random_particles, small_grid
 
 import jaxmpm
 from jaxmpm.grid import g2p, stencil
 from jaxmpm.mpm import momentum, nodal_mass_momentum, total_mass
-
-from helpers import assert_tree_allclose, elastic, random_particles, small_grid
 
 RTOL = 1e-12  # see the module docstring
 

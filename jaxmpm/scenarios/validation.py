@@ -21,8 +21,13 @@ from .base import (Parameter, Scenario, Setup, at_least, common_parameters, pois
 def _finish(cfg, grid, materials, x, v, volume, material, body_id, bodies, boundaries=()):
     dtype = jnp.dtype(cfg["dtype"])
     if len(x) == 0:
-        raise ConfigError("particle count = 0 is invalid: the geometry holds no particles at this "
-                          "resolution (raise the resolution)")
+        size = [k for k in ("radius", "length", "height") if k in cfg]
+        res = [k for k in ("cells", "cells_per_radius", "cells_per_length",
+                           "particles_per_axis") if k in cfg]
+        raise ConfigError(
+            "particle count = 0 is invalid: the geometry holds no particles at "
+            + ", ".join(f"{k} = {cfg[k]!r}" for k in size + res)
+            + f"; enlarge {' or '.join(size)} or raise {' or '.join(res)}")
     mats = LinearElastic(*materials, dtype=dtype) if not isinstance(materials, LinearElastic) \
         else materials
     rho = np.asarray(mats.density)[np.asarray(material)]
