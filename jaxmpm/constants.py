@@ -107,3 +107,11 @@ SI = {
     "mars_escape_speed": si(MARS_ESCAPE_SPEED),
     "phobos_month": si(PHOBOS_MONTH),
 }
+
+
+def strip(x, unit: str):
+    """The SI value of an array-like that may be a Quantity (converted to ``unit``); other
+    inputs (floats, arrays, tracers) pass through untouched."""
+    if isinstance(x, u.Quantity):
+        return x.to(u.Unit(unit)).value
+    return x

@@ -19,6 +19,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .constants import strip
+
 #: |e| (or |n|/|h|) below this counts as circular (equatorial) for the angle conventions.
 _TINY = 1e-11
 
@@ -90,9 +92,10 @@ def _mean_anomaly(e, nu):
 
 
 def elements(r: Float[Array, "... 3"], v: Float[Array, "... 3"], mu) -> Elements:
-    """Osculating elements of position ``r`` [m] and velocity ``v`` [m/s] about ``mu`` [m^3/s^2]."""
-    r, v = jnp.asarray(r), jnp.asarray(v)
-    mu = jnp.asarray(mu, r.dtype)
+    """Osculating elements of position ``r`` [m] and velocity ``v`` [m/s] about ``mu`` [m^3/s^2]
+    (each may be an astropy Quantity; the result is SI floats and radians)."""
+    r, v = jnp.asarray(strip(r, "m")), jnp.asarray(strip(v, "m/s"))
+    mu = jnp.asarray(strip(mu, "m3/s2"), r.dtype)
     rn = _norm(r)
     h = jnp.cross(r, v)
     hn = _norm(h)
@@ -137,7 +140,7 @@ def state(el: Elements, mu) -> tuple[Array, Array]:
     """Position [m] and velocity [m/s] from elements (uses ``a_eq``, ``e``, the angles and
     ``true_anomaly``; valid for every conic)."""
     p, e, nu = el.a_eq, el.e, el.true_anomaly
-    mu = jnp.asarray(mu, jnp.asarray(p).dtype)
+    mu = jnp.asarray(strip(mu, "m3/s2"), jnp.asarray(p).dtype)
     rr = p / (1 + e * jnp.cos(nu))
     r_pf = jnp.stack([rr * jnp.cos(nu), rr * jnp.sin(nu), jnp.zeros_like(rr)], -1)
     k = jnp.sqrt(mu / p)

@@ -125,3 +125,14 @@ def test_against_rebound():
         for ours, theirs in ((el.raan[k], o.Omega), (el.argp[k], o.omega),
                              (el.true_anomaly[k], o.f), (el.mean_anomaly[k], o.M)):
             assert abs(wrap(float(ours) - theirs)) < 1e-8
+
+
+def test_quantities_are_accepted():
+    import astropy.units as u
+
+    from jaxmpm import constants
+
+    r = [2 * R / 1e3, 0.0, 0.0] * u.km
+    v = [0.0, np.sqrt(MU / (2 * R)) / 1e3, 0.0] * u.km / u.s
+    el = O.elements(r, v, constants.MARS_GM)
+    np.testing.assert_allclose(float(el.a), 2 * R, rtol=1e-12)
