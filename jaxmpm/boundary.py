@@ -13,6 +13,7 @@ same projection applies.
 from __future__ import annotations
 
 import abc
+import functools
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -68,19 +69,34 @@ class BoxWalls(AbstractBoundary):
     def apply_grid(self, grid, nodes, p):
         require(len(self.kinds) == grid.dim, "wall kinds", self.kinds,
                 f"one (low, high) pair per axis ({grid.dim})")
-        idx = np.indices(grid.shape).reshape(grid.dim, -1).T  # static (nodes, dim)
-        for axis, (low, high) in enumerate(self.kinds):
-            for kind, sign, mask in (
-                (low, 1.0, idx[:, axis] < self.layers),
-                (high, -1.0, idx[:, axis] > grid.cells[axis] - self.layers),
-            ):
-                if kind == "none" or not mask.any():
-                    continue
-                n = np.zeros(grid.dim)
-                n[axis] = sign
-                n = jnp.asarray(n, p.dtype)
-                p = jnp.where(jnp.asarray(mask)[:, None], project(kind, p, n), p)
+        keep, separate = _wall_masks(grid, self.kinds, self.layers)
+        if keep is not None:  # sticky and slip: one static per-component multiplier
+            p = p * jnp.asarray(keep, p.dtype)
+        for axis, sign, mask in separate:
+            n = np.zeros(grid.dim)
+            n[axis] = sign
+            p = jnp.where(jnp.asarray(mask)[:, None], project("separate", p, jnp.asarray(n, p.dtype)),
+                          p)
         return p
+
+
+@functools.lru_cache(maxsize=32)
+def _wall_masks(grid: Grid, kinds, layers):
+    """Static masks of the wall nodes: a (nodes, dim) 0/1 multiplier for sticky and slip
+    faces (None if there are none), and (axis, sign, node mask) for separate faces."""
+    idx = np.indices(grid.shape).reshape(grid.dim, -1).T
+    keep = np.ones((idx.shape[0], grid.dim))
+    separate = []
+    for axis, (low, high) in enumerate(kinds):
+        for kind, sign, mask in ((low, 1.0, idx[:, axis] < layers),
+                                 (high, -1.0, idx[:, axis] > grid.cells[axis] - layers)):
+            if kind == "sticky":
+                keep[mask] = 0.0
+            elif kind == "slip":
+                keep[mask, axis] = 0.0
+            elif kind == "separate" and mask.any():
+                separate.append((axis, sign, mask))
+    return (None if keep.all() else keep), tuple(separate)
 
 
 class ReflectingSphere(AbstractBoundary):

@@ -9,6 +9,7 @@ import argparse
 import json
 import signal
 import sys
+import warnings
 
 from .errors import ConfigError
 
@@ -47,6 +48,29 @@ def cmd_scenarios(args) -> int:
     return 0
 
 
+def _resume_config(args, scenario) -> dict:
+    """The configuration stored in an interrupted run file, for ``--resume``."""
+    from .io import read
+
+    if scenario.kind != "grazing":
+        raise ConfigError(f"--resume is invalid for scenario {scenario.name!r}: only "
+                          "grazing-mars runs can be resumed")
+    if args.set:
+        raise ConfigError("--set is invalid with --resume: the run continues with the "
+                          "configuration stored in its file")
+    with read(args.out) as f:
+        if f.attrs.get("scenario") != scenario.name:
+            raise ConfigError(f"--out = {args.out!r} is invalid for --resume: it holds a "
+                              f"{f.attrs.get('scenario')!r} run, not {scenario.name!r}")
+        if f.attrs.get("status") == "complete":
+            raise ConfigError(f"--out = {args.out!r} is invalid for --resume: the run is "
+                              "already complete")
+        if "checkpoint" not in f:
+            raise ConfigError(f"--out = {args.out!r} is invalid for --resume: it has no "
+                              "checkpoint (interrupted before the first chunk)")
+        return scenario.config(json.loads(f["config"].attrs["config_json"]))
+
+
 def _sigterm_to_interrupt(signum, frame):
     raise KeyboardInterrupt
 
@@ -56,10 +80,17 @@ def cmd_run(args) -> int:
     from .io import check_writable
 
     scenario = scenarios.get(args.scenario)
-    config = scenario.config(_parse_sets(args.set))
-    check_writable(args.out)
-    setup = scenario.builder(config)  # may raise ConfigError (e.g. dt above the CFL limit)
-    from .driver import run, run_orbits
+    if args.resume:
+        config = _resume_config(args, scenario)
+    else:
+        config = scenario.config(_parse_sets(args.set))
+        check_writable(args.out)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        setup = scenario.builder(config)  # may raise ConfigError (e.g. dt above the CFL limit)
+    for w in caught:
+        print(f"jaxmpm: warning: {w.message}", file=sys.stderr)
+    from .driver import run, run_grazing, run_orbits
 
     import threading
 
@@ -67,9 +98,10 @@ def cmd_run(args) -> int:
     # only be installed from the main thread
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt) if main_thread else None
-    runner = run_orbits if scenario.kind == "orbits" else run
+    runner = {"orbits": run_orbits, "grazing": run_grazing}.get(scenario.kind, run)
+    kw = {"resume": True} if args.resume else {}
     try:
-        runner(setup, args.out, scenario.name, progress=not args.quiet)
+        runner(setup, args.out, scenario.name, progress=not args.quiet, **kw)
     except KeyboardInterrupt:
         print(f"jaxmpm: interrupted; {args.out} keeps every finished chunk "
               "(status = interrupted)", file=sys.stderr)
@@ -96,6 +128,8 @@ def cmd_info(args) -> int:
     with read(args.file) as f:
         if f.attrs.get("kind", "mpm") == "orbits":
             return _info_orbits(args.file, f)
+        if f.attrs.get("kind", "mpm") == "grazing":
+            return _info_grazing(args.file, f)
         a = f.attrs
         cfg = json.loads(f["config"].attrs["config_json"])
         print(f"file:        {args.file} (schema {int(a['schema_version'])}, jaxmpm "
@@ -173,6 +207,65 @@ def _info_orbits(path, f) -> int:
     return 0
 
 
+def _info_grazing(path, f) -> int:
+    import numpy as np
+
+    from .capture import Fragment, moon_table
+
+    a = f.attrs
+    cfg = json.loads(f["config"].attrs["config_json"])
+    n = f["particles/mass"].shape[0]
+    print(f"file:        {path} (schema {int(a['schema_version'])}, jaxmpm {a['jaxmpm_version']})")
+    print(f"scenario:    {a['scenario']}   status: {a['status']}   stage: {a['stage']}")
+    print(f"MPM phase:   {int(a['steps_done'])} of {int(a['steps_total'])} steps, dt = "
+          f"{float(a['dt']):.4g} s, from t = {float(a['entry_time']):.4g} s (zone entry); "
+          f"{n} particles, grid {tuple(int(c) for c in f['grid'].attrs['cells'])} cells of "
+          f"{float(f['grid'].attrs['dx']) / 1e3:.4g} km")
+    print(f"impact:      preset {cfg['preset']}, angle {cfg['angle']} deg, speed "
+          f"{cfg['speed']} m/s, azimuth {cfg['azimuth']} deg, mass "
+          f"{float(f['particles/mass'][:][f['particles/body'][:] == 1].sum()):.4g} kg, "
+          f"cores {cfg['cores']}")
+    b = f["budget"]
+    if "time" in b:
+        i = -1
+        total = float(b["mass_on_grid"][0] + b["mass_free"][0] + b["mass_landed"][0])
+        print(f"budget:      at t = {b['time'][i]:.4g} s: on grid {b['mass_on_grid'][i]:.4g} kg, "
+              f"free {b['mass_free'][i]:.4g} kg, landed {b['mass_landed'][i]:.4g} kg "
+              f"(total {total:.6g} kg)")
+    if "outcome" not in f:
+        print("outcome:     not yet (run incomplete; continue with jaxmpm run grazing-mars "
+              f"--out {path} --resume)")
+        return 0
+    t = f["outcome/trench"]
+    w = t["width"][:]
+    third = max(1, len(w) // 3)
+    dug = np.nonzero(w > 0)[0]
+    print(f"trench:      length {float(t['length'][()]) / 1e3:.1f} km, max depth "
+          f"{float(t['max_depth'][()]) / 1e3:.2f} km, volume {float(t['volume'][()]):.4g} m^3, "
+          f"ice exposed over {float(t['ice_exposed_area'][()]) / 1e6:.4g} km^2")
+    if len(dug):
+        seg = w[dug[0]: dug[-1] + 1]
+        k = max(1, len(seg) // 3)
+        print(f"width:       ends {np.mean(np.r_[seg[:k], seg[-k:]]) / 1e3:.0f} km, middle "
+              f"{np.mean(seg[k:len(seg) - k] if len(seg) > 2 * k else seg) / 1e3:.0f} km, max "
+              f"{seg.max() / 1e3:.0f} km (along {len(seg)} bins)")
+    del third
+    e = f["outcome/ejecta"]
+    print(f"ejecta:      captured {float(e['captured_mass'][()]):.4g} kg, escaped "
+          f"{float(e['escaped_mass'][()]):.4g} kg, re-impacted "
+          f"{float(e['reimpacted_mass'][()]):.4g} kg, still on the grid "
+          f"{float(e['grid_mass'][()]):.4g} kg")
+    g = f["outcome/fragments"]
+    frags = [Fragment(int(g["count"][k]), float(g["mass"][k]), g["r"][k], g["v"][k],
+                      {key: float(g[key][k]) for key in
+                       ("a", "e", "i", "a_eq", "periapsis", "apoapsis")})
+             for k in range(g["mass"].shape[0])]
+    print(f"fragments:   {len(frags)} captured (friends-of-friends, linking length "
+          f"{float(g.attrs['linking_length']) / 1e3:.4g} km)")
+    print(moon_table(frags))
+    return 0
+
+
 def cmd_plot(args) -> int:
     from .plot import plot_run
 
@@ -193,6 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario parameter (repeatable)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted grazing-mars run in --out from its checkpoint")
     p.set_defaults(fn=cmd_run)
     p = sub.add_parser("info", help="print a summary of a run file")
     p.add_argument("file")

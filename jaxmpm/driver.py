@@ -149,3 +149,72 @@ def run_orbits(setup, out: str | None = None, scenario: str = "orbits", progress
             writer.write_fragments(frags, setup.linking_length)
     res["fragments"] = frags
     return res
+
+
+def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
+                progress: bool = True, resume: bool = False):
+    """The grazing impact as a long run: the MPM phase in jitted chunks (budgets, snapshots
+    and a resumable checkpoint written after each), then the free flight, then the outcome.
+
+    With ``resume=True`` an interrupted file is continued from its checkpoint; the result
+    is the same as an uninterrupted run's (same chunks, same compiled steps).
+    Returns :class:`jaxmpm.grazing.Outcome`.
+    """
+    import math
+
+    from . import grazing as gz
+    from .capture import CAPTURED, fragments
+    from .io import GrazingWriter
+
+    cfg = setup.cfg
+    start = eqx.filter_jit(gz.initial)(setup.params, cfg)  # compiled as inside simulate
+    model = gz.model_for(cfg)
+    n = gz.n_steps(cfg)
+    every = max(1, math.ceil(n / setup.frames))
+    step_fn = lambda c: gz.coupled_step(model, c)  # noqa: E731
+    chunks = {}
+
+    def chunk(k):
+        if k not in chunks:
+            chunks[k] = eqx.filter_jit(trajectory(step_fn, k, gz.budget))
+        return chunks[k]
+
+    c, done = start.coupled, 0
+    if resume:
+        writer = GrazingWriter.reopen(out)
+        g = writer.f["checkpoint"]
+        p = c.state.particles
+        parts = eqx.tree_at(lambda q: [getattr(q, k) for k in GrazingWriter.CHECKPOINT], p,
+                            [jnp.asarray(g[k][:]) for k in GrazingWriter.CHECKPOINT])
+        c = gz.Coupled(type(c.state)(parts, jnp.asarray(g["time"][()]),
+                                     jnp.asarray(g["step"][()])), jnp.asarray(g["phase"][:]))
+        done = int(writer.f.attrs["steps_done"])
+    elif out:
+        writer = GrazingWriter(out, setup, scenario, __version__, model, start, n)
+        writer.append_chunk({k: np.asarray(v)[None] for k, v in gz.budget(c).items()}, c, 0)
+    else:
+        writer = None
+    with _Status(writer):
+        with tqdm(total=n, initial=done, unit="step", disable=not progress, file=sys.stderr,
+                  desc=f"{scenario}: MPM", dynamic_ncols=True) as bar:
+            while done < n:
+                k = min(every, n - done)
+                c, rows = chunk(k)(c)
+                done += k
+                if writer:
+                    writer.append_chunk(jax.tree.map(np.asarray, rows), c, done)
+                bar.update(k)
+        if progress:
+            print(f"{scenario}: trench (with a control run of the patch alone) and the free "
+                  f"flight of {int(np.sum(np.asarray(c.phase) == gz.FREE))} particles to "
+                  f"t = {cfg.t_end:.6g} s ...", file=sys.stderr)
+        x0 = start.coupled.state.particles.x
+        tr = eqx.filter_jit(gz.trench)(cfg, x0, c, start.n_patch)
+        ej = eqx.filter_jit(gz.ejecta)(cfg, start, c, gz.gravity_for(cfg))
+        cap = np.asarray(ej.klass) == CAPTURED
+        mass = np.asarray(c.state.particles.mass)
+        frags = fragments(np.asarray(ej.r)[cap], np.asarray(ej.v)[cap], mass[cap], cfg.spacing)
+        if writer:
+            writer.write_outcome(tr, ej, frags, cfg.spacing)
+    return gz.Outcome(trench=tr, ejecta=ej, budget=None, final=c,
+                      entry_time=start.entry_time), frags

@@ -71,11 +71,16 @@ class PlanetGravity(eqx.Module):
         return 0.5 * jnp.sum(v * v, -1) + self.potential(r)
 
 
-def kdk(gravity: PlanetGravity, r, v, dt):
-    """One kick-drift-kick leapfrog step (symplectic, second order, time reversible)."""
-    v = v + 0.5 * dt * gravity.acceleration(r)
+def kdk(gravity, r, v, dt):
+    """One kick-drift-kick leapfrog step (symplectic, second order, time reversible).
+
+    ``gravity`` is a :class:`PlanetGravity` (its ``acceleration``) or any acceleration field
+    ``a(r)``, such as the MPM body force :class:`~jaxmpm.forces.PointMassGravity`.
+    """
+    accel = gravity.acceleration if hasattr(gravity, "acceleration") else gravity
+    v = v + 0.5 * dt * accel(r)
     r = r + dt * v
-    v = v + 0.5 * dt * gravity.acceleration(r)
+    v = v + 0.5 * dt * accel(r)
     return r, v
 
 
@@ -129,7 +134,8 @@ def fly(gravity: PlanetGravity, r0, v0, t0, t1, *, surface_radius: float,
     event = diffrax.Event(stop, root_finder=optx.Bisection(rtol=1e-12, atol=1e-6, expand_if_necessary=True))
     controller = diffrax.PIDController(rtol=rtol, atol=atol)
 
-    dt0 = 60.0 if t1 > t0 else -60.0
+    span = jnp.asarray(t1, jnp.float64) - jnp.asarray(t0, jnp.float64)
+    dt0 = jnp.sign(span) * jnp.minimum(60.0, jnp.abs(span))  # t0, t1 may be traced (vmap)
 
     def one(r, v):
         sol = diffrax.diffeqsolve(

@@ -188,6 +188,113 @@ class OrbitWriter(_Writer):
         self.f.flush()
 
 
+class GrazingWriter(_Writer):
+    """A grazing-impact run: MPM budgets and snapshots chunk by chunk, a resumable
+    checkpoint of the coupled state after every chunk, then the outcome."""
+
+    BUDGET_UNITS = {"time": "s", "mass_on_grid": "kg", "mass_free": "kg", "mass_landed": "kg",
+                    "momentum": "kg m/s"}
+    CHECKPOINT = ("x", "v", "mass", "volume", "stress", "material")
+
+    def __init__(self, path, setup, scenario: str, version: str, model, start, steps_total):
+        super().__init__(path, "grazing", scenario, version, setup.config)
+        f = self.f
+        f.attrs.update(steps_total=steps_total, steps_done=0, dt=model.dt, dim=3, stage="mpm",
+                       entry_time=float(start.entry_time))
+        g = f.create_group("grid")
+        g.attrs.update(origin=model.grid.origin, dx=model.grid.dx, cells=model.grid.cells,
+                       units="m")
+        mat = f.create_group("materials")
+        mat.attrs["names"] = list(model.materials.names)
+        for name, unit in (("youngs_modulus", "Pa"), ("poissons_ratio", "1"),
+                           ("density", "kg/m^3")):
+            self._data(mat, name, np.asarray(getattr(model.materials, name)), unit)
+        p = start.coupled.state.particles
+        part = f.create_group("particles")
+        self._data(part, "material", np.asarray(p.material), "1")
+        body = np.zeros(p.mass.shape[0], np.int32)
+        body[start.n_patch:] = 1
+        self._data(part, "body", body, "1")
+        self._data(part, "mass", np.asarray(p.mass), "kg")
+        self._data(part, "x0", np.asarray(p.x), "m")
+        f.create_group("bodies").attrs["names"] = ["patch", "impactor"]
+        self._data(f, "site_axes", np.asarray(start.axes), "1")
+        f.create_group("budget")
+        f.create_group("snapshots")
+        f.flush()
+
+    def append_chunk(self, rows, coupled, steps_done: int) -> None:
+        for k, v in rows.items():
+            self._append(self.f["budget"], k, v, self.BUDGET_UNITS[k])
+        self.snapshot(coupled)
+        self.checkpoint(coupled, steps_done)
+
+    def snapshot(self, c) -> None:
+        p = c.state.particles
+        snap = self.f["snapshots"]
+        for name, value, unit in (("time", [float(c.state.time)], "s"), ("x", p.x[None], "m"),
+                                  ("phase", c.phase[None], "1"),
+                                  ("stress", p.stress[None], "Pa")):
+            self._append(snap, name, np.asarray(value), unit)
+
+    def checkpoint(self, c, steps_done: int) -> None:
+        """Overwrite the resumable state (the whole coupled state, exactly)."""
+        if "checkpoint" in self.f:
+            del self.f["checkpoint"]
+        g = self.f.create_group("checkpoint")
+        p = c.state.particles
+        for name in self.CHECKPOINT:
+            self._data(g, name, np.asarray(getattr(p, name)), {
+                "x": "m", "v": "m/s", "mass": "kg", "volume": "m^3", "stress": "Pa",
+                "material": "1"}[name])
+        self._data(g, "phase", np.asarray(c.phase), "1")
+        self._data(g, "time", np.asarray(c.state.time), "s")
+        self._data(g, "step", np.asarray(c.state.step), "1")
+        self.f.attrs["steps_done"] = steps_done
+        self.f.flush()
+
+    @classmethod
+    def reopen(cls, path):
+        """Open an interrupted run for appending (``--resume``)."""
+        self = cls.__new__(cls)
+        self.path = os.fspath(path)
+        self.f = h5py.File(self.path, "r+")
+        self.f.attrs["status"] = "running"
+        return self
+
+    def write_outcome(self, trench, ejecta, fragments, linking_length) -> None:
+        if "outcome" in self.f:
+            del self.f["outcome"]
+        out = self.f.create_group("outcome")
+        t = out.create_group("trench")
+        units = {"depth": "m", "top_material": "1", "s_centres": "m", "w_centres": "m",
+                 "width": "m", "length": "m", "max_depth": "m", "volume": "m^3",
+                 "ice_exposed_area": "m^2", "soft_volume": "m^3"}
+        for k, unit in units.items():
+            self._data(t, k, np.asarray(getattr(trench, k)), unit)
+        e = out.create_group("ejecta")
+        units = {"fate": "1", "klass": "1", "t": "s", "r": "m", "v": "m/s",
+                 "capture_weight": "1", "captured_mass": "kg", "escaped_mass": "kg",
+                 "reimpacted_mass": "kg", "grid_mass": "kg", "soft_captured_mass": "kg"}
+        for k, unit in units.items():
+            self._data(e, "class" if k == "klass" else k, np.asarray(getattr(ejecta, k)), unit)
+        e.attrs["classes"] = ["captured", "re-impacted", "escaped"]
+        e.attrs["class_minus_one"] = "on the grid at the end of the MPM phase"
+        g = out.create_group("fragments")
+        g.attrs["linking_length"] = linking_length
+        cols = {"count": ([f.count for f in fragments], "1"),
+                "mass": ([f.mass for f in fragments], "kg"),
+                "r": (np.reshape([f.r for f in fragments], (-1, 3)), "m"),
+                "v": (np.reshape([f.v for f in fragments], (-1, 3)), "m/s")}
+        for key, unit in (("a", "m"), ("e", "1"), ("i", "rad"), ("a_eq", "m"),
+                          ("periapsis", "m"), ("apoapsis", "m")):
+            cols[key] = ([f.elements[key] for f in fragments], unit)
+        for k, (v, unit) in cols.items():
+            self._data(g, k, np.asarray(v, float if k != "count" else int), unit)
+        self.f.attrs["stage"] = "done"
+        self.f.flush()
+
+
 def read(path) -> h5py.File:
     """Open a run file for reading, with a clear error if it is not one."""
     path = os.fspath(path)

@@ -146,12 +146,14 @@ def _update_stress(model: MPM, p: Particles, s, v_nodes) -> Particles:
     return eqx.tree_at(lambda q: (q.stress, q.volume), p, (stress, volume))
 
 
-def _check(model: MPM, p: Particles) -> Particles:
-    """Stop the run (under jit, vmap and grad) on NaN, a CFL violation or a lost particle."""
+def _check(model: MPM, p: Particles, active=None) -> Particles:
+    """Stop the run (under jit, vmap and grad) on NaN, a CFL violation or a lost particle
+    (with ``active``: the CFL condition over the active particles, and no lost particles)."""
     finite = jnp.all(jnp.isfinite(p.x)) & jnp.all(jnp.isfinite(p.v)) & jnp.all(
         jnp.isfinite(p.stress))
-    courant = model.dt * signal_speed(model.materials, p.v) / model.grid.dx
-    inside = jnp.all(model.grid.contains(p.x))
+    v = p.v if active is None else jnp.where(active[:, None], p.v, 0.0)
+    courant = model.dt * signal_speed(model.materials, v) / model.grid.dx
+    inside = jnp.all(model.grid.contains(p.x)) if active is None else jnp.asarray(True)
     # three separate checks rather than one branched check: under vmap a branched check
     # reports the message of the first batch member, which may be a healthy one
     x = eqx.error_if(p.x, ~finite, "jaxmpm: NaN or inf in the particle state; the run is "
@@ -165,11 +167,19 @@ def _check(model: MPM, p: Particles) -> Particles:
     return eqx.tree_at(lambda q: q.x, p, x)
 
 
-def step(model: MPM, state: State) -> State:
-    """Advance ``state`` by one time step ``model.dt``.  Pure; jit, vmap and grad apply."""
-    p = state.particles
+def step(model: MPM, state: State, active: Array | None = None) -> State:
+    """Advance ``state`` by one time step ``model.dt``.  Pure; jit, vmap and grad apply.
+
+    ``active`` (bool, per particle) restricts MPM to the particles that are on the grid:
+    the others contribute nothing to it and keep their state (the coupling moves them).
+    Without it every particle must stay on the grid (checked).
+    """
+    p0 = p = state.particles
     g, dt, d = model.grid, model.dt, model.dim
     s = stencil(g, p.x)
+    if active is not None:  # zero weights: inactive particles neither give nor take
+        s = s._replace(N=jnp.where(active[:, None], s.N, 0.0),
+                       dN=jnp.where(active[:, None, None], s.dN, 0.0))
     nodes = g.node_positions(p.x.dtype).reshape(-1, d)
     Nm = s.N * p.mass[:, None]  # (n, k)
     cut = model.mass_cutoff
@@ -200,8 +210,11 @@ def step(model: MPM, state: State) -> State:
         p = _update_stress(model, p, s, _divide(_constrain(model, nodes, mom), m, cut))
 
     p = eqx.tree_at(lambda q: (q.x, q.v), p, (x, v))
+    if active is not None:
+        keep = lambda new, old: jnp.where(active.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+        p = jax.tree.map(keep, p, p0)
     if model.checks:
-        p = _check(model, p)
+        p = _check(model, p, active)
     return State(particles=p, time=state.time + dt, step=state.step + 1)
 
 

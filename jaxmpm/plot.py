@@ -199,11 +199,148 @@ def elements_figure(f, path):
     plt.close(fig)
 
 
+def grazing_configuration_figure(f, path, k: int = 4):
+    """The configuration at ``k`` times, side view (along-track vs altitude) and top view,
+    coloured by material, like the seed's Figs. 3-5."""
+    s = f["snapshots"]
+    times = s["time"][:]
+    frames = _frames(len(times), k)
+    names = [str(n) for n in f["materials"].attrs["names"]]
+    mat = f["particles/material"][:]
+    fig, axes = plt.subplots(2, len(frames), figsize=(4.2 * len(frames), 7), squeeze=False)
+    cmap = plt.cm.tab10
+    x0 = f["particles/x0"][:]
+    lo, hi = x0.min(0) / 1e3, x0.max(0) / 1e3
+    ztop = float(f["grid"].attrs["origin"][2] + f["grid"].attrs["dx"] * f["grid"].attrs["cells"][2])
+    for col, i in enumerate(frames):
+        x = s["x"][i] / 1e3
+        ph = s["phase"][i]
+        for row, (a, b, lab) in enumerate(((0, 2, "altitude z [km]"), (0, 1, "across y [km]"))):
+            ax = axes[row, col]
+            ax.scatter(x[:, a], x[:, b], c=[cmap(m) for m in mat], s=1.5)
+            ax.scatter(x[ph == 1, a], x[ph == 1, b], s=6, facecolors="none", edgecolors="k",
+                       lw=0.4)
+            ax.set_xlim(lo[0] - 200, hi[0] + 200)
+            if row == 0:
+                ax.set_ylim(lo[2] - 100, ztop / 1e3)
+                ax.set_title(f"t = {times[i]:.4g} s")
+            else:
+                ax.set_ylim(lo[1] - 100, hi[1] + 100)
+                ax.set_aspect("equal")
+            ax.set_xlabel("along track x [km]")
+            ax.set_ylabel(lab)
+    handles = [plt.Line2D([], [], marker="o", ls="", color=cmap(k), label=n)
+               for k, n in enumerate(names)]
+    handles.append(plt.Line2D([], [], marker="o", ls="", mfc="none", mec="k",
+                              label="free flight (off the grid)"))
+    fig.legend(handles=handles, loc="upper right", fontsize=8)
+    fig.suptitle(f"{f.attrs['scenario']}: configuration, site frame (side and top views)")
+    fig.tight_layout(rect=(0, 0, 0.9, 0.95))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def trench_figure(f, path):
+    """Excavation-depth map of the patch and the trench width along the track."""
+    t = f["outcome/trench"]
+    d = t["depth"][:] / 1e3
+    s, w = t["s_centres"][:] / 1e3, t["w_centres"][:] / 1e3
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(11, 7.5), sharex=True,
+                                  gridspec_kw={"height_ratios": [2, 1]})
+    im = ax.pcolormesh(s, w, d.T, cmap="magma_r", shading="nearest")
+    fig.colorbar(im, ax=[ax, ax2], label="excavation depth [km]")
+    ax.set_ylabel("across track [km]")
+    ax.set_title(f"{f.attrs['scenario']}: trench, length {float(t['length'][()]) / 1e3:.0f} km, "
+                 f"max depth {float(t['max_depth'][()]) / 1e3:.1f} km")
+    ax2.step(s, t["width"][:] / 1e3, where="mid")
+    ax2.set_xlabel("along track [km] (contact point at 0)")
+    ax2.set_ylabel("width [km]")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def ejecta_budget_figure(f, path):
+    """Mass on the grid, in free flight and landed during the MPM phase, then the
+    cumulative re-impacted and escaped mass and the captured mass of the long term."""
+    b = f["budget"]
+    e = f["outcome/ejecta"]
+    mass = f["particles/mass"][:]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    t = b["time"][:]
+    for key, lab in (("mass_free", "free flight"), ("mass_landed", "landed")):
+        ax.plot(t, b[key][:], label=lab)
+    ax.plot(t, b["mass_on_grid"][0] - b["mass_on_grid"][:], "k--", label="left the grid (net)")
+    ax.set_yscale("symlog", linthresh=max(1.0, float(mass.min())))
+    ax.set_xlabel("time from first contact [s]")
+    ax.set_ylabel("mass [kg]")
+    ax.set_title("MPM phase: regimes (i) straight ejecta, (ii) curving ejecta")
+    ax.legend(fontsize=8)
+    cls, tt = e["class"][:], e["t"][:]
+    t0 = t[-1]
+    grid_t = np.geomspace(max(1.0, 1e-3 * (tt.max() - t0)), max(2.0, tt.max() - t0), 200) + t0
+    for k, lab in ((1, "re-impacted"), (2, "escaped")):
+        sel = (cls == k) & (e["fate"][:] >= 0)
+        ax2.plot(grid_t, [mass[sel & (tt <= g)].sum() for g in grid_t], label=lab)
+    ax2.axhline(float(e["captured_mass"][()]), color="tab:blue", ls=":", label="captured (end)")
+    ax2.set_xscale("log")
+    ax2.set_yscale("symlog", linthresh=max(1.0, float(mass.min())))
+    ax2.set_xlabel("time from first contact [s]")
+    ax2.set_title("long term (iii): free flight to the end")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def grazing_orbits_figure(f, path):
+    """Captured debris orbits in Mars's equatorial plane with Phobos and Deimos."""
+    from .constants import MOONS, SI
+    from .orbits import elements
+
+    e = f["outcome/ejecta"]
+    cap = e["class"][:] == 0
+    R = SI["mars_radius"] / 1e3
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ax.add_patch(plt.Circle((0, 0), R, color="#c1440e", label="Mars"))
+    for name, m, c in (("Phobos", MOONS["Phobos"], "k"), ("Deimos", MOONS["Deimos"], "0.4")):
+        ax.add_patch(plt.Circle((0, 0), m["a"].to("km").value, fill=False, ls="--", color=c,
+                                label=f"{name} orbit"))
+    if cap.any():
+        el = elements(e["r"][:][cap], e["v"][:][cap], SI["mars_gm"])
+        xy = _ellipse_xy({k: np.asarray(getattr(el, k)) for k in
+                          ("a_eq", "e", "i", "raan", "argp")}) / 1e3
+        for k in range(min(300, len(xy))):
+            ax.plot(xy[k, :, 0], xy[k, :, 1], color="tab:blue", lw=0.6,
+                    label="captured debris" if k == 0 else None)
+    lim = 1.1 * MOONS["Deimos"]["a"].to("km").value
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [km]")
+    ax.set_ylabel("y [km]")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(f"{f.attrs['scenario']}: {int(cap.sum())} captured particles, "
+                 f"{float(e['captured_mass'][()]):.3g} kg")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_run(path, out_dir) -> list[str]:
     """Write the standard figures of a run file into ``out_dir``; returns their paths."""
     os.makedirs(out_dir, exist_ok=True)
     written = []
     with read(path) as f:
+        if f.attrs.get("kind", "mpm") == "grazing":
+            figs = [("configuration.png", grazing_configuration_figure)]
+            if "outcome" in f:
+                figs += [("trench.png", trench_figure), ("ejecta_budget.png", ejecta_budget_figure),
+                         ("captured_orbits.png", grazing_orbits_figure)]
+            for name, fn in figs:
+                p = os.path.join(out_dir, name)
+                fn(f, p)
+                written.append(p)
+            return written
         if f.attrs.get("kind", "mpm") == "orbits":
             if "class" not in f["outcome"]:
                 return written

@@ -1,0 +1,631 @@
+"""The grazing impact end to end: approach -> MPM (with free flight off the grid) -> orbits.
+
+Frames.  The *site frame* has its origin at the contact point on the surface, ``z`` up,
+``x`` along the track (the horizontal direction of the impactor's velocity), ``y = z x x``
+across it; the planet centre is at ``(0, 0, -R)``.  MPM runs in this frame (local
+coordinates keep float32 resolution); free flight after the MPM phase runs in the
+planet-centred frame (``z`` the rotation axis), where J2 is defined.  The planet's rotation
+is neglected during the MPM phase (minutes) and the frame is inertial.
+
+Regimes (seed, section II):
+
+1. the approach (:mod:`jaxmpm.approach`) hands the impactor to MPM at the exact time its
+   sphere enters the collision zone;
+2. MPM on a grid that covers the layered patch and extends well above the surface, with
+   gravity toward the planet centre on every node and a reflecting sphere (the rest of the
+   planet) under the patch.  Each step a particle is on the grid (MPM) or off it (free
+   flight by the symplectic kick-drift-kick step under the same gravity); one that comes
+   back is MPM's again; one that falls below the surface off the grid has landed;
+3. after the MPM phase every free particle is propagated with diffrax (point mass + J2) to
+   the end time, then classified (escaped / re-impacted / captured).
+
+``simulate(params, config)`` is all of it as one pure function: ``params`` holds the
+differentiable leaves (impact angle, speed, impactor mass, density, azimuth), ``config`` the
+static choices.  It compiles once per config, vmaps over params, and differentiates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from . import approach as ap
+from .boundary import ReflectingSphere
+from .capture import CAPTURED, CLASS_ESCAPED, CLASS_REIMPACTED, Criteria, capture_weight, classify
+from .constants import SI
+from .errors import ConfigError, require
+from .forces import PointMassGravity
+from .gravity import ESCAPED, REIMPACTED, PlanetGravity, fly, kdk
+from .grid import Grid
+from .loop import trajectory
+from .materials import LinearElastic
+from .mpm import MPM, step
+from .state import Particles, State
+
+ON_GRID, FREE, LANDED = 0, 1, 2
+PHASES = ("on grid", "free flight", "landed")
+
+#: Materials (REFERENCE.md, "Materials"): E [Pa], nu, rho [kg/m^3].
+MATERIALS = {
+    "topsoil": (50e6, 0.3, 1500.0),
+    "ice": (9.5e9, 0.32, 920.0),
+    "soil": (5e9, 0.3, 2100.0),
+    "basalt": (70e9, 0.25, 3000.0),
+    "iron": (200e9, 0.29, 7800.0),
+}
+LAYERS = ("topsoil", "ice", "soil")
+
+
+class ImpactParams(eqx.Module):
+    """Differentiable impact parameters (SI, radians)."""
+
+    angle: Float[Array, ""]  # from the local horizontal at first contact
+    speed: Float[Array, ""]  # at first contact [m/s]
+    mass: Float[Array, ""]  # impactor mass [kg]
+    density: Float[Array, ""]  # impactor bulk density [kg/m^3]
+    azimuth: Float[Array, ""]  # of the track, clockwise from north [rad]
+
+
+def impact_params(angle, speed, mass, density=3000.0, azimuth=math.radians(105.0)):
+    imp = ap.impactor(angle, speed, mass, density, azimuth)  # checks ranges, converts units
+    return ImpactParams(angle=imp.angle, speed=imp.speed, mass=imp.mass, density=imp.density,
+                        azimuth=imp.azimuth)
+
+
+@dataclasses.dataclass(frozen=True)
+class GrazingConfig:
+    """Static configuration (hashable: a new value compiles anew).  SI units."""
+
+    length: float = 4.4e6  # patch extent along the track (arc) [m]
+    width: float = 1.2e6  # patch extent across the track (arc) [m]
+    upstream: float = 0.2  # fraction of the patch before the contact point
+    layers: tuple[tuple[str, float], ...] = (("topsoil", 10e3), ("ice", 10e3), ("soil", 40e3))
+    spacing: float = 36e3  # patch particle spacing along the surface [m]
+    impactor_particles: int = 111  # as the seed
+    cores: tuple[tuple[str, float, float], ...] = ()  # (material, radius fraction, offset fraction)
+    impactor_material: str = "basalt"
+    cell: float = 0.0  # MPM cell size [m]; 0: 2 x spacing
+    height: float = 1.5e6  # grid extent above the surface [m]
+    margin: int = 2  # free cells around the patch
+    latitude: float = math.radians(-13.9)  # contact point (Valles's centre) [rad]
+    longitude: float = math.radians(-59.2)
+    zone_radius: float = 150e3  # collision zone about the contact point [m]
+    start_distance: float = 10 * 3389.5e3  # approach start, from the planet centre [m]
+    mpm_duration: float = 600.0  # [s]
+    courant: float = 0.3
+    t_end: float = SI["phobos_month"]  # end of the free flight, from first contact [s]
+    j2: bool = True
+    rtol: float = 1e-9  # free-flight tolerances
+    atol: float = 1e-3
+    margin_capture: float = 0.0  # periapsis margin above the surface for capture [m]
+    trench_threshold: float = 0.0  # depth counted as trench [m]; 0: half the top layer
+    dtype: str = "float32"
+    checkpoints: object = None  # reverse-mode checkpointing of the MPM loop (see loop.py)
+    # nominal parameters: they size the grid and the time step (params may vary around them)
+    nominal_angle: float = math.radians(10.0)
+    nominal_speed: float = 10e3
+    nominal_mass: float = 1.78e18
+    nominal_density: float = 3000.0
+
+    def __post_init__(self):
+        require(self.length > 0, "length", self.length, "> 0 [m]")
+        require(self.width > 0, "width", self.width, "> 0 [m]")
+        require(0 <= self.upstream < 1, "upstream", self.upstream, "in [0, 1)")
+        require(self.spacing > 0, "spacing", self.spacing, "> 0 [m]")
+        require(self.impactor_particles >= 1, "impactor_particles", self.impactor_particles,
+                ">= 1")
+        for name, t in self.layers:
+            require(name in MATERIALS, "layer material", name, f"one of {tuple(MATERIALS)}")
+            require(t > 0, f"{name} thickness", t, "> 0 [m]")
+        for mat, rf, off in self.cores:
+            require(mat in MATERIALS, "core material", mat, f"one of {tuple(MATERIALS)}")
+            require(0 < rf < 1 and abs(off) + rf <= 1, "core radius/offset", (rf, off),
+                    "radius fraction in (0, 1) and |offset| + radius <= 1")
+        require(self.height > 0, "height", self.height, "> 0 [m]")
+        require(self.mpm_duration > 0, "mpm_duration", self.mpm_duration, "> 0 [s]")
+        require(0 < self.courant <= 1, "courant", self.courant, "in (0, 1]")
+        require(self.t_end > self.mpm_duration, "t_end", self.t_end,
+                f"> mpm_duration ({self.mpm_duration} s)")
+        require(self.dtype in ("float32", "float64"), "dtype", self.dtype, "float32 or float64")
+
+    @property
+    def thickness(self) -> float:
+        return float(sum(t for _, t in self.layers))
+
+    @property
+    def dx(self) -> float:
+        return self.cell or 2 * self.spacing
+
+    def nominal(self) -> ImpactParams:
+        return impact_params(self.nominal_angle, self.nominal_speed, self.nominal_mass,
+                             self.nominal_density)
+
+
+# ----------------------------------------------------------------------------- geometry
+def site_axes(latitude, longitude, azimuth):
+    """Unit vectors of the site frame's x (along track), y (across), z (up), in the
+    planet-centred frame, as the rows of a 3 x 3 matrix."""
+    up, north, east = ap.local_frame(latitude, longitude)
+    along = jnp.cos(azimuth) * north + jnp.sin(azimuth) * east
+    return jnp.stack([along, jnp.cross(up, along), up])
+
+
+def to_planet(x, axes, R):
+    """Site-frame positions -> planet-centred."""
+    return (x + jnp.asarray([0.0, 0.0, R], x.dtype)) @ axes.astype(x.dtype)
+
+
+def to_site(r, axes, R):
+    return r @ axes.T.astype(r.dtype) - jnp.asarray([0.0, 0.0, R], r.dtype)
+
+
+def _surface_point(s, w, r, R):
+    """Site-frame point at arc ``s`` along and ``w`` across the track, radius ``r``."""
+    phi, lam = s / R, w / R
+    u = np.stack([np.sin(phi) * np.cos(lam), np.sin(lam), np.cos(phi) * np.cos(lam)], -1)
+    return u * r[..., None] - np.array([0.0, 0.0, R])
+
+
+class Patch(NamedTuple):
+    x: np.ndarray  # (n, 3) site frame
+    volume: np.ndarray
+    material: np.ndarray  # index into the config's material list
+    bin: np.ndarray  # (s, w) surface bin of each particle's column
+    bins: tuple[int, int]
+    s_edges: np.ndarray
+    w_edges: np.ndarray
+    top_sub: float  # sub-spacing of the top layer [m]
+
+
+@functools.lru_cache(maxsize=8)
+def patch(cfg: GrazingConfig) -> Patch:
+    """The layered curved slab: columns on a (s, w) lattice of ``spacing``, each layer cut
+    into ``max(1, round(thickness / spacing))`` particle rows so that every layer exists."""
+    R, h = SI["mars_radius"], cfg.spacing
+    ns, nw = max(1, round(cfg.length / h)), max(1, round(cfg.width / h))
+    s_edges = -cfg.upstream * cfg.length + h * np.arange(ns + 1)
+    w_edges = -0.5 * nw * h + h * np.arange(nw + 1)
+    sc, wc = 0.5 * (s_edges[1:] + s_edges[:-1]), 0.5 * (w_edges[1:] + w_edges[:-1])
+    S, W = np.meshgrid(sc, wc, indexing="ij")
+    names = material_names(cfg)
+    rows, depth = [], 0.0
+    for name, t in cfg.layers:
+        k = max(1, round(t / h))
+        for j in range(k):
+            rows.append((depth + (j + 0.5) * t / k, t / k, names.index(name)))
+        depth += t
+    xs, vols, mats, bins = [], [], [], []
+    for d, dr, m in rows:
+        r = np.full(S.shape, R - d)
+        xs.append(_surface_point(S, W, r, R).reshape(-1, 3))
+        vols.append(np.full(S.size, h * h * dr * ((R - d) / R) ** 2))
+        mats.append(np.full(S.size, m))
+        bins.append(np.arange(S.size))
+    top_sub = rows[0][1]
+    return Patch(np.concatenate(xs), np.concatenate(vols), np.concatenate(mats).astype(np.int32),
+                 np.concatenate(bins).astype(np.int32), (ns, nw), s_edges, w_edges, top_sub)
+
+
+def material_names(cfg: GrazingConfig) -> tuple[str, ...]:
+    names = [n for n, _ in cfg.layers] + [cfg.impactor_material] + [m for m, _, _ in cfg.cores]
+    return tuple(dict.fromkeys(names))
+
+
+@functools.lru_cache(maxsize=8)
+def unit_ball(n: int) -> np.ndarray:
+    """``n`` points filling the unit ball evenly: the ``n`` lattice points nearest the centre
+    of a cubic lattice scaled so that each stands for an equal share of the volume."""
+    a = (4 * np.pi / 3 / n) ** (1 / 3)  # lattice constant for volume 4/3 pi over n points
+    k = int(np.ceil(1.5 / a)) + 1
+    g = (np.arange(-k, k + 1) + 0.5) * a
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    d = np.linalg.norm(pts, axis=-1)
+    return pts[np.argsort(d, kind="stable")[:n]]
+
+
+def impactor_materials(cfg: GrazingConfig) -> np.ndarray:
+    names = material_names(cfg)
+    u = unit_ball(cfg.impactor_particles)
+    mat = np.full(len(u), names.index(cfg.impactor_material), np.int32)
+    for m, rf, off in cfg.cores:  # cores along the track axis (the seed's Fig. 6)
+        inside = np.linalg.norm(u - np.array([off, 0.0, 0.0]), axis=-1) < rf
+        mat[inside] = names.index(m)
+    return mat
+
+
+@functools.lru_cache(maxsize=8)
+def grid_for(cfg: GrazingConfig) -> Grid:
+    """A grid covering the patch, the impactor at zone entry (nominal parameters) and
+    ``height`` above the surface, with ``margin`` free cells."""
+    p = patch(cfg)
+    dx = cfg.dx
+    r_i = (3 * cfg.nominal_mass / (4 * math.pi * cfg.nominal_density)) ** (1 / 3)
+    entry = cfg.zone_radius + 2 * r_i
+    lo = np.minimum(p.x.min(0), [-entry - r_i, -r_i, 0.0])
+    hi = np.maximum(p.x.max(0), [r_i, r_i, cfg.height])
+    hi[2] = max(hi[2], entry + 2 * r_i)
+    lo = lo - (cfg.margin + 0.5) * dx
+    hi = hi + (cfg.margin + 0.5) * dx
+    cells = np.ceil((hi - lo) / dx).astype(int)
+    return Grid(tuple(lo), dx, tuple(int(c) for c in cells))
+
+
+def materials(cfg: GrazingConfig, dtype) -> LinearElastic:
+    names = material_names(cfg)
+    E, nu, rho = zip(*(MATERIALS[n] for n in names))
+    return LinearElastic(E, nu, rho, names=names, dtype=dtype)
+
+
+@functools.lru_cache(maxsize=32)
+def stable_dt(cfg: GrazingConfig) -> float:
+    """``C dx / (c_p,max + v)`` with ``v`` 1.5 times the nominal impact speed plus the
+    escape speed: ejecta can outrun the impactor, and the step is static."""
+    from .materials import lame
+
+    c = max(math.sqrt((sum(lame(E, nu)) + lame(E, nu)[1]) / rho)
+            for E, nu, rho in (MATERIALS[n] for n in material_names(cfg)))
+    return cfg.courant * cfg.dx / (c + 1.5 * cfg.nominal_speed + SI["mars_escape_speed"])
+
+
+def n_steps(cfg: GrazingConfig) -> int:
+    return max(1, math.ceil(cfg.mpm_duration / stable_dt(cfg)))
+
+
+# -------------------------------------------------------------------- coupled MPM state
+class Coupled(eqx.Module):
+    state: State
+    phase: Int[Array, " n"]  # ON_GRID, FREE or LANDED
+
+
+def model_for(cfg: GrazingConfig) -> MPM:
+    dtype = jnp.dtype(cfg.dtype)
+    R = SI["mars_radius"]
+    with jax.ensure_compile_time_eval():
+        centre = jnp.asarray([0.0, 0.0, -R], dtype)
+        mats = materials(cfg, dtype)
+    grid = grid_for(cfg)
+    return MPM(grid=grid, materials=mats, body_force=PointMassGravity(centre, SI["mars_gm"], dtype),
+               boundaries=(ReflectingSphere(centre, R - cfg.thickness, dtype),),
+               dt=stable_dt(cfg), mass_cutoff=1e-9 * float(
+                   np.min(patch(cfg).volume) * min(MATERIALS[n][2] for n in mats.names)),
+               scheme="musl", checks=True)
+
+
+def _geostatic(cfg, x, material, dtype):
+    """Lithostatic initial stress: vertical stress from the weight of the layers above,
+    horizontal ``K0 = nu / (1 - nu)`` of it, in the local radial frame."""
+    R, g = SI["mars_radius"], SI["mars_gm"] / SI["mars_radius"] ** 2
+    names = material_names(cfg)
+    r = np.linalg.norm(x + np.array([0.0, 0.0, R]), axis=-1)
+    depth = R - r
+    sv = np.zeros(len(x))
+    top = 0.0
+    for name, t in cfg.layers:
+        rho = MATERIALS[name][2]
+        inside = np.clip(depth - top, 0.0, t)
+        sv -= rho * g * inside
+        top += t
+    nu = np.array([MATERIALS[n][1] for n in names])[material]
+    sh = nu / (1 - nu) * sv
+    n = (x + np.array([0.0, 0.0, R])) / r[:, None]
+    sig = sh[:, None, None] * (np.eye(3) - n[:, :, None] * n[:, None, :]) + \
+        sv[:, None, None] * n[:, :, None] * n[:, None, :]
+    voigt = np.stack([sig[:, 0, 0], sig[:, 1, 1], sig[:, 2, 2], sig[:, 1, 2], sig[:, 2, 0],
+                      sig[:, 0, 1]], -1)
+    return jnp.asarray(voigt, dtype)
+
+
+class Start(NamedTuple):
+    coupled: Coupled
+    entry_time: Array  # [s] from first contact (negative)
+    axes: Array  # site-frame axes in the planet frame
+    n_patch: int
+
+
+def initial(params: ImpactParams, cfg: GrazingConfig) -> Start:
+    """Patch at rest (geostatic stress) and the impactor at zone entry, in the site frame."""
+    dtype = jnp.dtype(cfg.dtype)
+    R = SI["mars_radius"]
+    p = patch(cfg)
+    imp = ap.Impactor(angle=params.angle, speed=params.speed, azimuth=params.azimuth,
+                      mass=params.mass, density=params.density,
+                      latitude=jnp.asarray(cfg.latitude), longitude=jnp.asarray(cfg.longitude))
+    a = ap.approach(imp, start_distance=cfg.start_distance, zone_radius=cfg.zone_radius,
+                    rtol=1e-10, adjoint=_ADJOINT.get())
+    axes = site_axes(jnp.asarray(cfg.latitude), jnp.asarray(cfg.longitude), params.azimuth)
+    centre = to_site(a.entry_r[None], axes, R)[0]
+    v_site = a.entry_v @ axes.T
+    r_i = ap.impactor_radius(params.mass, params.density)
+    unit = jnp.asarray(unit_ball(cfg.impactor_particles))
+    xi = centre + r_i * unit
+    n_i = cfg.impactor_particles
+    mat_i = impactor_materials(cfg)
+    # the cores are denser: particle masses follow the material densities, scaled so that
+    # the impactor has the requested mass (bulk density = mass / volume)
+    rho = jnp.asarray([MATERIALS[n][2] for n in material_names(cfg)])[mat_i]
+    vol_i = jnp.full(n_i, 4 / 3 * jnp.pi * r_i**3 / n_i)
+    m_i = params.mass * rho / jnp.sum(rho)
+    rho_layers = np.array([MATERIALS[n][2] for n in material_names(cfg)])
+    x = jnp.concatenate([jnp.asarray(p.x), xi]).astype(dtype)
+    v = jnp.concatenate([jnp.zeros_like(jnp.asarray(p.x)), jnp.broadcast_to(v_site, (n_i, 3))])
+    mass = jnp.concatenate([jnp.asarray(p.volume * rho_layers[p.material]), m_i])
+    volume = jnp.concatenate([jnp.asarray(p.volume), vol_i])
+    stress = jnp.concatenate([_geostatic(cfg, p.x, p.material, jnp.float64),
+                              jnp.zeros((n_i, 6))])
+    parts = Particles(x=x, v=v.astype(dtype), mass=mass.astype(dtype),
+                      volume=volume.astype(dtype), stress=stress.astype(dtype),
+                      material=jnp.concatenate([jnp.asarray(p.material), jnp.asarray(mat_i)]))
+    st = State(particles=parts, time=a.entry_time.astype(dtype), step=jnp.zeros((), jnp.int32))
+    grid = grid_for(cfg)
+    x = eqx.error_if(x, ~jnp.all(grid.contains(xi.astype(dtype))),
+                     "jaxmpm: the impactor at zone entry lies outside the MPM grid; raise "
+                     "height or zone_radius, or move the nominal parameters closer")
+    st = eqx.tree_at(lambda q: q.particles.x, st, x)
+    phase = jnp.zeros(x.shape[0], jnp.int32)
+    return Start(Coupled(st, phase), a.entry_time, axes, len(p.x))
+
+
+class _AdjointChoice:
+    """Which diffrax adjoint the solves inside simulate use (forward mode needs its own)."""
+
+    value = None
+
+    def get(self):
+        import diffrax
+
+        return self.value or diffrax.RecursiveCheckpointAdjoint()
+
+
+_ADJOINT = _AdjointChoice()
+
+
+def coupled_step(model: MPM, c: Coupled) -> Coupled:
+    """One step: MPM for the particles on the grid, kick-drift-kick for the free ones,
+    landing for free ones that fall below the surface."""
+    p = c.state.particles
+    R = SI["mars_radius"]
+    on = model.grid.contains(p.x) & (c.phase != LANDED)
+    new = step(model, c.state, active=on)
+    free = ~on & (c.phase != LANDED)
+    xk, vk = kdk(model.body_force, p.x, p.v, model.dt)
+    x = jnp.where(free[:, None], xk, new.particles.x)
+    v = jnp.where(free[:, None], vk, new.particles.v)
+    rc = x - model.body_force.centre.astype(x.dtype)
+    landed = (c.phase == LANDED) | (free & (jnp.sum(rc * rc, -1) < R * R))
+    v = jnp.where(landed[:, None], 0.0, v)
+    phase = jnp.where(landed, LANDED, jnp.where(model.grid.contains(x), ON_GRID, FREE))
+    parts = eqx.tree_at(lambda q: (q.x, q.v), new.particles, (x, v))
+    return Coupled(State(parts, new.time, new.step), phase.astype(jnp.int32))
+
+
+def budget(c: Coupled) -> dict[str, Array]:
+    """Mass on the grid, in free flight and landed; total momentum (for the budgets)."""
+    p = c.state.particles
+    m = p.mass.astype(jnp.float64) if jax.config.jax_enable_x64 else p.mass
+    return {"time": c.state.time,
+            "mass_on_grid": jnp.sum(jnp.where(c.phase == ON_GRID, m, 0.0)),
+            "mass_free": jnp.sum(jnp.where(c.phase == FREE, m, 0.0)),
+            "mass_landed": jnp.sum(jnp.where(c.phase == LANDED, m, 0.0)),
+            "momentum": jnp.sum(m[:, None] * p.v.astype(m.dtype), 0)}
+
+
+# -------------------------------------------------------------------------- the outcome
+def elongation(depth, s_centres, w_centres):
+    """Depth-weighted elongation of the excavation: ``sqrt(var_s / var_w)`` of the depth map
+    (1 for a round crater; above 1 when stretched along the track)."""
+    wgt = depth / jnp.maximum(jnp.sum(depth), 1e-30)
+    S, W = jnp.meshgrid(s_centres, w_centres, indexing="ij")
+    ms, mw = jnp.sum(wgt * S), jnp.sum(wgt * W)
+    return jnp.sqrt(jnp.sum(wgt * (S - ms) ** 2) / jnp.maximum(jnp.sum(wgt * (W - mw) ** 2),
+                                                                  1e-30))
+
+
+class Trench(NamedTuple):
+    depth: Array  # (ns, nw) excavation depth map [m]: original surface minus final surface
+    top_material: Array  # (ns, nw) material of the top particle at the end (-1: none)
+    s_centres: Array  # bin centres along the track [m]
+    w_centres: Array
+    width: Array  # (ns,) width of the trench along the track [m]
+    length: Array  # [m]
+    max_depth: Array  # [m]
+    volume: Array  # excavated volume [m^3]
+    ice_exposed_area: Array  # [m^2]
+    soft_volume: Array  # smooth excavated volume (soft maximum per column) [m^3]
+
+
+def trench_bins(cfg: GrazingConfig):
+    """Edges (along, across) of the trench-map bins: two particle spacings, so that every
+    bin holds several columns and a small sideways shift empties none."""
+    p = patch(cfg)
+    return p.s_edges[::2], p.w_edges[::2]
+
+
+def _columns(cfg, x, alive, n_patch):
+    """Top altitude of the patch in every surface bin (bins by current position)."""
+    R = SI["mars_radius"]
+    s_edges, w_edges = trench_bins(cfg)
+    ns, nw = len(s_edges) - 1, len(w_edges) - 1
+    bin_size = s_edges[1] - s_edges[0]
+    xp = x[:n_patch].astype(jnp.float64) if jax.config.jax_enable_x64 else x[:n_patch]
+    r = xp + jnp.asarray([0.0, 0.0, R], xp.dtype)
+    rn = jnp.linalg.norm(r, axis=-1)
+    alt = rn - R
+    s = R * jnp.arctan2(r[:, 0], r[:, 2])
+    w = R * jnp.arcsin(jnp.clip(r[:, 1] / rn, -1, 1))
+    i = jnp.floor((s - s_edges[0]) / bin_size).astype(jnp.int32)
+    j = jnp.floor((w - w_edges[0]) / bin_size).astype(jnp.int32)
+    ok = alive & (i >= 0) & (i < ns) & (j >= 0) & (j < nw)
+    b = jnp.where(ok, i * nw + j, ns * nw)
+    top = jax.ops.segment_max(jnp.where(ok, alt, -jnp.inf), b, ns * nw + 1)[:-1]
+    return top.reshape(ns, nw), b, alt
+
+
+def _surface(cfg, c: Coupled, n_patch: int):
+    """Top altitude per bin of what rests on the ground: patch particles on the grid, not
+    airborne; an empty column counts as dug to the bottom of the patch."""
+    x = c.state.particles.x
+    _, _, alt_now = _columns(cfg, x, jnp.ones(n_patch, bool), n_patch)
+    resting = (c.phase[:n_patch] == ON_GRID) & (alt_now < 2 * cfg.spacing)
+    top, b, alt = _columns(cfg, x, resting, n_patch)
+    return jnp.where(jnp.isfinite(top), top, -cfg.thickness), b, alt, resting
+
+
+@functools.lru_cache(maxsize=8)
+def control_surface(cfg: GrazingConfig) -> np.ndarray:
+    """The surface at the end of the MPM phase *without* an impactor (a control run of the
+    same patch, grid and steps).  A slab a cell or two thick settles elastically under its
+    own weight by a fraction of a cell at seed resolution; measuring the trench against the
+    control removes that numerical settling from the excavation depth.
+
+    It depends on the configuration only, is computed once and cached.  It runs in a worker
+    thread because ``simulate`` may call it while being traced (JAX's trace is per thread).
+    """
+    import concurrent.futures
+
+    def run():
+        start = initial(cfg.nominal(), cfg)
+        n_patch = start.n_patch
+        c = start.coupled
+        c = eqx.tree_at(lambda q: q.phase, c, c.phase.at[n_patch:].set(LANDED))
+        model = model_for(cfg)
+        final = jax.jit(lambda c: jax.lax.fori_loop(0, n_steps(cfg),
+                                                    lambda i, c: coupled_step(model, c), c))(c)
+        return np.asarray(_surface(cfg, final, n_patch)[0])
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(run).result()
+
+
+def trench(cfg: GrazingConfig, x0, c: Coupled, n_patch: int) -> Trench:
+    p = patch(cfg)
+    s_edges, w_edges = trench_bins(cfg)
+    ns, nw = len(s_edges) - 1, len(w_edges) - 1
+    bin_size = s_edges[1] - s_edges[0]
+    top0 = jnp.asarray(control_surface(cfg))
+    x = c.state.particles.x
+    top1, b, alt, resting = _surface(cfg, c, n_patch)
+    depth = jnp.maximum(top0 - top1, 0.0)
+    # material on top: the particle whose altitude is the column maximum
+    mat = jnp.asarray(p.material)
+    is_top = resting & (alt >= top1.reshape(-1)[jnp.minimum(b, ns * nw - 1)] - 1e-6)
+    top_mat = jax.ops.segment_max(jnp.where(is_top, mat, -1), b, ns * nw + 1)[:-1].reshape(ns, nw)
+    thr = cfg.trench_threshold or 0.5 * p.top_sub
+    dug = depth > thr
+    width = jnp.sum(dug, axis=1) * bin_size
+    rows = jnp.nonzero(jnp.any(dug, axis=1), size=ns, fill_value=-1)[0]
+    first = jnp.min(jnp.where(rows >= 0, rows, ns))
+    last = jnp.max(rows)
+    length = jnp.where(last >= 0, (last - first + 1) * bin_size, 0.0)
+    area = bin_size**2
+    names = material_names(cfg)
+    ice = names.index("ice") if "ice" in names else -2
+    # smooth counterpart for gradients: a log-sum-exp top per column (temperature T, half
+    # the depth threshold) and a softplus depth
+    T = 0.5 * (cfg.trench_threshold or 0.5 * p.top_sub)
+    nb = ns * nw
+    ref = jax.lax.stop_gradient(top1.reshape(-1))[jnp.minimum(b, nb - 1)]
+    z = jnp.where(resting & (b < nb), jnp.exp(jnp.minimum((alt - ref) / T, 0.0)), 0.0)
+    lse = jax.ops.segment_sum(z, b, nb + 1)[:-1]
+    has = lse > 0
+    top_soft = jnp.where(has, jax.lax.stop_gradient(top1.reshape(-1)) + T * jnp.log(
+        jnp.where(has, lse, 1.0)), -cfg.thickness).reshape(ns, nw)
+    # a smooth relu(depth - thr) with thr = 2 T, the hard threshold
+    soft = jnp.sum(T * jax.nn.softplus((top0 - top_soft) / T - 2.0)) * area
+    return Trench(depth=depth, top_material=top_mat,
+                  s_centres=jnp.asarray(0.5 * (s_edges[1:] + s_edges[:-1])),
+                  w_centres=jnp.asarray(0.5 * (w_edges[1:] + w_edges[:-1])), width=width,
+                  length=length, max_depth=jnp.max(depth), volume=jnp.sum(depth) * area,
+                  ice_exposed_area=jnp.sum(dug & (top_mat == ice)) * area,
+                  soft_volume=soft)
+
+
+class Ejecta(NamedTuple):
+    fate: Array  # per particle, of the free flight (FLYING / REIMPACTED / ESCAPED)
+    klass: Array  # CAPTURED / CLASS_REIMPACTED / CLASS_ESCAPED; -1 for particles on the grid
+    t: Array  # when the flight ended [s from contact]
+    r: Array  # planet-centred state at the end [m]
+    v: Array
+    capture_weight: Array
+    captured_mass: Array
+    escaped_mass: Array
+    reimpacted_mass: Array  # landed during MPM plus re-impacted in flight
+    grid_mass: Array  # still on the grid at the end of the MPM phase
+    soft_captured_mass: Array
+
+
+def ejecta(cfg: GrazingConfig, start: Start, c: Coupled, gravity: PlanetGravity,
+           idx=None) -> Ejecta:
+    """Free flight (diffrax, point mass + J2) of every particle off the grid, to ``t_end``,
+    then classification.  Particles on the grid or landed are not propagated (their flight
+    has zero length)."""
+    R = SI["mars_radius"]
+    p = c.state.particles
+    sl = slice(None) if idx is None else idx
+    x, v, phase, m = p.x[sl], p.v[sl], c.phase[sl], p.mass[sl]
+    r_pc = to_planet(x.astype(jnp.float64), start.axes, R)
+    v_pc = v.astype(jnp.float64) @ start.axes.astype(jnp.float64)
+    free = phase == FREE
+    t0 = c.state.time.astype(jnp.float64)
+    t1 = jnp.where(free, cfg.t_end, t0 + 1e-9)  # a trivial solve for the others
+    crit = Criteria(margin=cfg.margin_capture)
+    f = jax.vmap(lambda r, v, t1: fly(gravity, r, v, t0, t1, surface_radius=R,
+                                      escape_radius=0.49 * SI["mars_hill_radius"],
+                                      rtol=cfg.rtol, atol=cfg.atol, throw=False,
+                                      adjoint=_ADJOINT.get()))(r_pc, v_pc, t1)
+    cls = classify(f.r, f.v, f.fate, SI["mars_gm"], crit)
+    cls = jnp.where(free, cls, jnp.where(phase == LANDED, CLASS_REIMPACTED, -1))
+    w = jnp.where(free & (f.fate != REIMPACTED) & (f.fate != ESCAPED),
+                  capture_weight(f.r, f.v, SI["mars_gm"], crit), 0.0)
+    m64 = m.astype(jnp.float64)
+    r_out = eqx.error_if(f.r, jnp.any(free & f.failed),
+                         "jaxmpm: the free flight failed for some particle (max_steps); loosen "
+                         "rtol or shorten t_end")
+    return Ejecta(fate=jnp.where(free, f.fate, -1), klass=cls, t=f.t, r=r_out, v=f.v,
+                  capture_weight=w, captured_mass=jnp.sum(jnp.where(cls == CAPTURED, m64, 0)),
+                  escaped_mass=jnp.sum(jnp.where(cls == CLASS_ESCAPED, m64, 0)),
+                  reimpacted_mass=jnp.sum(jnp.where(cls == CLASS_REIMPACTED, m64, 0)),
+                  grid_mass=jnp.sum(jnp.where(cls == -1, m64, 0)),
+                  soft_captured_mass=jnp.sum(w * m64))
+
+
+class Outcome(NamedTuple):
+    trench: Trench
+    ejecta: Ejecta
+    budget: dict  # per MPM step: time, mass on grid / free / landed, momentum
+    final: Coupled  # state at the end of the MPM phase (site frame)
+    entry_time: Array
+
+
+def gravity_for(cfg: GrazingConfig) -> PlanetGravity:
+    return PlanetGravity(j2=SI["mars_j2"] if cfg.j2 else 0.0)
+
+
+def simulate(params: ImpactParams, cfg: GrazingConfig, forward_mode: bool = False) -> Outcome:
+    """The whole grazing impact as one pure function of ``params`` (see the module doc).
+
+    ``forward_mode=True`` makes the diffrax solves forward-differentiable (for ``jax.jvp``
+    and ``jacfwd``, the default for a few parameters); otherwise reverse mode applies.
+    """
+    import diffrax
+
+    _ADJOINT.value = diffrax.ForwardMode() if forward_mode else None
+    try:
+        start = initial(params, cfg)
+        model = model_for(cfg)
+        run = trajectory(lambda c: coupled_step(model, c), n_steps(cfg), budget,
+                         checkpoints=None if forward_mode else cfg.checkpoints)
+        final, hist = run(start.coupled)
+        x0 = start.coupled.state.particles.x
+        tr = trench(cfg, x0, final, start.n_patch)
+        ej = ejecta(cfg, start, final, gravity_for(cfg))
+    finally:
+        _ADJOINT.value = None
+    return Outcome(trench=tr, ejecta=ej, budget=hist, final=final, entry_time=start.entry_time)

@@ -1,0 +1,115 @@
+"""Scenario ``grazing-mars``: the seed's grazing impact on Mars, end to end."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any, NamedTuple
+
+from ..constants import SI
+from ..errors import ConfigError
+from ..grazing import GrazingConfig, ImpactParams, impact_params
+from .base import Parameter, Scenario, at_least, positive, register
+
+PHOBOS_RADIUS = 11.08e3
+
+#: The seed's Table 2 read two consistent ways, and literally (REFERENCE.md).
+PRESETS = {
+    # a rocky body of the Table's radius (4.7 Phobos radii = 52 km)
+    "rocky-52km": {"mass": 3000.0 * 4 / 3 * math.pi * (4.7 * PHOBOS_RADIUS) ** 3,
+                   "density": 3000.0},
+    # a rocky body of the Table's mass (0.011 Mars masses): radius 825 km
+    "rocky-0.011-mars": {"mass": 0.011 * SI["mars_mass"], "density": 3000.0},
+    # the Table literally: 0.011 Mars masses in 52 km, i.e. 1.19e7 kg/m^3 (impossible)
+    "table2-literal": {"mass": 0.011 * SI["mars_mass"],
+                       "density": 0.011 * SI["mars_mass"] / (4 / 3 * math.pi
+                                                              * (4.7 * PHOBOS_RADIUS) ** 3)},
+}
+CORES = {"none": (), "single": (("iron", 0.5, 0.0),),
+         "double": (("iron", 0.35, -0.45), ("iron", 0.35, 0.45))}
+
+
+class GrazingSetup(NamedTuple):
+    params: ImpactParams
+    cfg: GrazingConfig
+    config: dict[str, Any]
+    frames: int
+
+
+def _build(c) -> GrazingSetup:
+    preset = PRESETS[c["preset"]]
+    mass = c["mass"] or preset["mass"]
+    density = c["density"] or preset["density"]
+    if c["preset"] == "table2-literal" and not c["density"]:
+        warnings.warn(
+            f"preset table2-literal: {mass:.4g} kg in a 52.1 km sphere implies a density of "
+            f"{density:.3g} kg/m^3, about 1500 times that of iron: physically impossible "
+            "(REFERENCE.md, Table 2); it runs only to reproduce the seed literally",
+            stacklevel=2)
+    layers = tuple((n, c[f"{n}_thickness"]) for n in ("topsoil", "ice", "soil")
+                   if c[f"{n}_thickness"] > 0)
+    if not layers:
+        raise ConfigError("topsoil_thickness, ice_thickness, soil_thickness = 0 are invalid: "
+                          "at least one layer must be thicker than 0 m")
+    try:
+        cfg = GrazingConfig(
+            length=c["length"], width=c["width"], layers=layers, spacing=c["spacing"],
+            impactor_particles=c["impactor_particles"], cores=CORES[c["cores"]],
+            height=c["height"], latitude=math.radians(c["latitude"]),
+            longitude=math.radians(c["longitude"]), zone_radius=c["zone_radius"],
+            mpm_duration=c["mpm_duration"], courant=c["courant"], t_end=c["t_end"],
+            j2=c["j2"], margin_capture=c["capture_margin"], dtype=c["dtype"],
+            nominal_angle=math.radians(c["angle"]), nominal_speed=c["speed"],
+            nominal_mass=mass, nominal_density=density)
+    except ConfigError:
+        raise
+    params = impact_params(math.radians(c["angle"]), c["speed"], mass, density,
+                           math.radians(c["azimuth"]))
+    return GrazingSetup(params, cfg, dict(c), c["frames"])
+
+
+GRAZING = register(Scenario(
+    "grazing-mars",
+    "the seed's grazing impact on Mars: approach -> MPM (layered patch on a reflecting "
+    "sphere, free flight off the grid) -> 7.6 h of orbits; trench and ejecta outcome",
+    (
+        Parameter("preset", "rocky-52km", "-", "impactor reading of the seed's Table 2",
+                  choices=tuple(PRESETS)),
+        Parameter("angle", 10.0, "deg", "impact angle from the local horizontal",
+                  "in (0, 90]", lambda v: 0 < v <= 90),
+        Parameter("speed", 10e3, "m/s", "impact speed at first contact", "> 0",
+                  lambda v: v > 0),
+        Parameter("mass", 0.0, "kg", "impactor mass; 0 takes the preset's", ">= 0",
+                  lambda v: v >= 0),
+        Parameter("density", 0.0, "kg/m^3", "impactor bulk density; 0 takes the preset's",
+                  ">= 0", lambda v: v >= 0),
+        Parameter("azimuth", 105.0, "deg", "track direction clockwise from north (Valles "
+                  "runs WNW-ESE)", "finite", lambda v: True),
+        Parameter("cores", "none", "-", "impactor cores of iron (the seed's Fig. 6: double)",
+                  choices=tuple(CORES)),
+        at_least("impactor_particles", 111, 1, "-", "particles in the impactor (seed: 111)"),
+        Parameter("latitude", -13.9, "deg", "contact point latitude (Valles's centre)",
+                  "in [-90, 90]", lambda v: -90 <= v <= 90),
+        Parameter("longitude", -59.2, "deg", "contact point longitude", "finite",
+                  lambda v: True),
+        positive("length", 4.4e6, "m", "patch extent along the track (arc)"),
+        positive("width", 1.2e6, "m", "patch extent across the track (arc)"),
+        positive("spacing", 36e3, "m", "patch particle spacing (36 km: about 12,000 particles)"),
+        Parameter("topsoil_thickness", 10e3, "m", "top layer", ">= 0", lambda v: v >= 0),
+        Parameter("ice_thickness", 10e3, "m", "subsurface ice layer", ">= 0", lambda v: v >= 0),
+        Parameter("soil_thickness", 40e3, "m", "soil layer", ">= 0", lambda v: v >= 0),
+        positive("height", 1.5e6, "m", "grid extent above the surface"),
+        positive("zone_radius", 150e3, "m", "collision zone radius about the contact point"),
+        positive("mpm_duration", 600.0, "s", "duration of the MPM phase"),
+        Parameter("courant", 0.3, "", "Courant number", "in (0, 1]", lambda v: 0 < v <= 1),
+        positive("t_end", SI["phobos_month"], "s", "end of the free flight (from contact)"),
+        Parameter("j2", True, "-", "Mars's J2 in the free flight"),
+        Parameter("capture_margin", 0.0, "m", "periapsis margin above the surface", ">= 0",
+                  lambda v: v >= 0),
+        Parameter("dtype", "float32", "-", "precision of the MPM phase",
+                  choices=("float32", "float64")),
+        at_least("frames", 12, 1, "-", "particle snapshots of the MPM phase"),
+    ),
+    _build,
+    kind="grazing",
+))
