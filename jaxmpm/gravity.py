@@ -77,7 +77,7 @@ def kdk(gravity, r, v, dt):
     ``gravity`` is a :class:`PlanetGravity` (its ``acceleration``) or any acceleration field
     ``a(r)``, such as the MPM body force :class:`~jaxmpm.forces.PointMassGravity`.
     """
-    accel = gravity.acceleration if hasattr(gravity, "acceleration") else gravity
+    accel = gravity.acceleration if isinstance(gravity, PlanetGravity) else gravity
     v = v + 0.5 * dt * accel(r)
     r = r + dt * v
     v = v + 0.5 * dt * accel(r)

@@ -398,7 +398,7 @@ def coupled_step(model: MPM, c: Coupled) -> Coupled:
     xk, vk = kdk(model.body_force, p.x, p.v, model.dt)
     x = jnp.where(free[:, None], xk, new.particles.x)
     v = jnp.where(free[:, None], vk, new.particles.v)
-    rc = x - model.body_force.centre.astype(x.dtype)
+    rc = x + jnp.asarray([0.0, 0.0, R], x.dtype)  # from the planet centre
     landed = (c.phase == LANDED) | (free & (jnp.sum(rc * rc, -1) < R * R))
     v = jnp.where(landed[:, None], 0.0, v)
     phase = jnp.where(landed, LANDED, jnp.where(model.grid.contains(x), ON_GRID, FREE))
@@ -453,7 +453,7 @@ def _columns(cfg, x, alive, n_patch):
     R = SI["mars_radius"]
     s_edges, w_edges = trench_bins(cfg)
     ns, nw = len(s_edges) - 1, len(w_edges) - 1
-    bin_size = s_edges[1] - s_edges[0]
+    bin_size = float(s_edges[1] - s_edges[0])
     xp = x[:n_patch].astype(jnp.float64) if jax.config.jax_enable_x64 else x[:n_patch]
     r = xp + jnp.asarray([0.0, 0.0, R], xp.dtype)
     rn = jnp.linalg.norm(r, axis=-1)
@@ -508,7 +508,7 @@ def trench(cfg: GrazingConfig, x0, c: Coupled, n_patch: int) -> Trench:
     p = patch(cfg)
     s_edges, w_edges = trench_bins(cfg)
     ns, nw = len(s_edges) - 1, len(w_edges) - 1
-    bin_size = s_edges[1] - s_edges[0]
+    bin_size = float(s_edges[1] - s_edges[0])
     top0 = jnp.asarray(control_surface(cfg))
     x = c.state.particles.x
     top1, b, alt, resting = _surface(cfg, c, n_patch)
@@ -519,11 +519,11 @@ def trench(cfg: GrazingConfig, x0, c: Coupled, n_patch: int) -> Trench:
     top_mat = jax.ops.segment_max(jnp.where(is_top, mat, -1), b, ns * nw + 1)[:-1].reshape(ns, nw)
     thr = cfg.trench_threshold or 0.5 * p.top_sub
     dug = depth > thr
-    width = jnp.sum(dug, axis=1) * bin_size
+    width = jnp.sum(dug, axis=1).astype(depth.dtype) * bin_size
     rows = jnp.nonzero(jnp.any(dug, axis=1), size=ns, fill_value=-1)[0]
     first = jnp.min(jnp.where(rows >= 0, rows, ns))
     last = jnp.max(rows)
-    length = jnp.where(last >= 0, (last - first + 1) * bin_size, 0.0)
+    length = jnp.where(last >= 0, (last - first + 1).astype(depth.dtype) * bin_size, 0.0)
     area = bin_size**2
     names = material_names(cfg)
     ice = names.index("ice") if "ice" in names else -2
@@ -532,7 +532,8 @@ def trench(cfg: GrazingConfig, x0, c: Coupled, n_patch: int) -> Trench:
     T = 0.5 * (cfg.trench_threshold or 0.5 * p.top_sub)
     nb = ns * nw
     ref = jax.lax.stop_gradient(top1.reshape(-1))[jnp.minimum(b, nb - 1)]
-    z = jnp.where(resting & (b < nb), jnp.exp(jnp.minimum((alt - ref) / T, 0.0)), 0.0)
+    use = resting & (b < nb)  # for these alt <= ref (ref is their column's maximum)
+    z = jnp.where(use, jnp.exp(jnp.where(use, (alt - ref) / T, 0.0)), 0.0)
     lse = jax.ops.segment_sum(z, b, nb + 1)[:-1]
     has = lse > 0
     top_soft = jnp.where(has, jax.lax.stop_gradient(top1.reshape(-1)) + T * jnp.log(
@@ -543,7 +544,7 @@ def trench(cfg: GrazingConfig, x0, c: Coupled, n_patch: int) -> Trench:
                   s_centres=jnp.asarray(0.5 * (s_edges[1:] + s_edges[:-1])),
                   w_centres=jnp.asarray(0.5 * (w_edges[1:] + w_edges[:-1])), width=width,
                   length=length, max_depth=jnp.max(depth), volume=jnp.sum(depth) * area,
-                  ice_exposed_area=jnp.sum(dug & (top_mat == ice)) * area,
+                  ice_exposed_area=jnp.sum(dug & (top_mat == ice)).astype(depth.dtype) * area,
                   soft_volume=soft)
 
 

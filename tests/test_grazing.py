@@ -1,0 +1,202 @@
+"""The grazing impact end to end, on a reduced configuration (400 particles).
+
+What is asserted is what the model guarantees: budgets close, hand-offs conserve mass and
+momentum, runs repeat, simulate vmaps and differentiates, the CLI run resumes to the same
+result.  (Obliquity: see README.md, "Grazing impact": the linear-elastic model does not
+reproduce the circular-versus-elongated trend at these resolutions, so it is reported, not
+asserted.)
+"""
+
+import dataclasses
+import math
+
+import equinox as eqx
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmpm
+from jaxmpm import grazing as gz
+from jaxmpm.capture import CAPTURED
+from jaxmpm.cli import main
+from jaxmpm.constants import SI
+from jaxmpm.forces import UniformBodyForce
+
+SMALL = dict(length=600e3, width=300e3, spacing=30e3,
+             layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)), impactor_particles=33,
+             mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3, dtype="float64")
+CFG = gz.GrazingConfig(**SMALL)
+SMALL_SETS = ["length=600e3", "width=300e3", "spacing=30e3", "topsoil_thickness=10e3",
+              "ice_thickness=10e3", "soil_thickness=20e3", "impactor_particles=33",
+              "mpm_duration=40", "t_end=3000", "height=400e3", "zone_radius=60e3",
+              "dtype=float64", "frames=3"]
+
+
+@pytest.fixture(scope="module")
+def outcome():
+    return jax.jit(lambda p: gz.simulate(p, CFG))(CFG.nominal())
+
+
+def test_mass_budget_closes_every_step(outcome):
+    b = outcome.budget
+    total = b["mass_on_grid"] + b["mass_free"] + b["mass_landed"]
+    np.testing.assert_allclose(total, total[0], rtol=1e-14)
+    mass = float(jnp.sum(outcome.final.state.particles.mass))
+    np.testing.assert_allclose(float(total[0]), mass, rtol=1e-14)
+    e = outcome.ejecta
+    classes = float(e.captured_mass + e.escaped_mass + e.reimpacted_mass + e.grid_mass)
+    np.testing.assert_allclose(classes, mass, rtol=1e-12)
+
+
+def test_patch_layers_and_impactor():
+    p = gz.patch(CFG)
+    names = gz.material_names(CFG)
+    assert names[:3] == ("topsoil", "ice", "soil")
+    R = SI["mars_radius"]
+    depth = R - np.linalg.norm(p.x + [0, 0, R], axis=-1)
+    for k, (lo, hi) in enumerate(((0, 10e3), (10e3, 20e3), (20e3, 40e3))):
+        d = depth[p.material == k]
+        assert d.min() > lo and d.max() < hi, names[k]
+    # the impactor: mass and bulk density as requested, cores denser
+    cfg = dataclasses.replace(CFG, cores=(("iron", 0.5, 0.0),))
+    start = gz.initial(cfg.nominal(), cfg)
+    parts = start.coupled.state.particles
+    imp = slice(start.n_patch, None)
+    np.testing.assert_allclose(float(jnp.sum(parts.mass[imp])), cfg.nominal_mass, rtol=1e-12)
+    mats = np.asarray(parts.material[imp])
+    iron = gz.material_names(cfg).index("iron")
+    assert 0 < np.sum(mats == iron) < len(mats)
+    m = np.asarray(parts.mass[imp])
+    assert m[mats == iron].min() > m[mats != iron].max()
+
+
+def test_handoffs_conserve_mass_and_momentum():
+    """Without gravity and the sphere, total momentum is conserved to round-off while
+    particles leave the grid for free flight."""
+    cfg = dataclasses.replace(CFG, height=150e3, zone_radius=40e3, mpm_duration=100.0)
+    start = gz.initial(cfg.nominal(), cfg)
+    model = gz.model_for(cfg)
+    model = eqx.tree_at(lambda m: (m.body_force, m.boundaries), model,
+                        (UniformBodyForce(jnp.zeros(3)), ()))
+    run = jax.jit(jaxmpm.trajectory(lambda c: gz.coupled_step(model, c), gz.n_steps(cfg),
+                                    gz.budget))
+    final, hist = run(start.coupled)
+    p0 = start.coupled.state.particles
+    mom0 = np.asarray(jnp.sum(p0.mass[:, None] * p0.v, 0))
+    scale = float(jnp.sum(p0.mass)) * 1e4
+    assert np.max(np.abs(np.asarray(hist["momentum"]) - mom0)) < 1e-12 * scale
+    assert float(jnp.max(hist["mass_free"])) > 0  # hand-offs happened
+    assert int(jnp.sum(final.phase == gz.FREE)) > 0
+
+
+def test_same_config_same_result(outcome):
+    again = jax.jit(lambda p: gz.simulate(p, CFG))(CFG.nominal())
+    for a, b in zip(jax.tree.leaves(outcome), jax.tree.leaves(again)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_captured_debris_left_the_grid_above_the_surface(outcome):
+    e = outcome.ejecta
+    cap = np.asarray(e.klass) == CAPTURED
+    x = np.asarray(outcome.final.state.particles.x)
+    alt = np.linalg.norm(x + [0, 0, SI["mars_radius"]], axis=-1) - SI["mars_radius"]
+    assert np.all(alt[cap] > 0)
+    # and nothing that never left the grid is reported as captured or escaped
+    on = np.asarray(outcome.final.phase) == gz.ON_GRID
+    assert np.all(np.asarray(e.klass)[on] == -1)
+
+
+def test_vmap_equals_loop():
+    cfg = dataclasses.replace(CFG, mpm_duration=15.0)
+    base = cfg.nominal()
+    speeds = jnp.asarray([9e3, 11e3])
+    one = lambda v: gz.simulate(eqx.tree_at(lambda q: q.speed, base, v), cfg).trench.soft_volume
+    batched = jax.jit(jax.vmap(one))(speeds)
+    single = [float(jax.jit(one)(v)) for v in speeds]
+    # batching reorders float64 reductions (1e-16 each), amplified by the dynamics: 3e-10
+    # measured after the 15 s run
+    np.testing.assert_allclose(np.asarray(batched), single, rtol=1e-8)
+
+
+def test_jvp_and_grad_of_soft_measures_match_finite_differences():
+    cfg = dataclasses.replace(CFG, mpm_duration=15.0)
+    base = cfg.nominal()
+
+    def f(x, forward_mode=False):
+        p = eqx.tree_at(lambda q: (q.angle, q.speed, q.mass), base, (x[0], x[1], x[2]))
+        out = gz.simulate(p, cfg, forward_mode=forward_mode)
+        return out.trench.soft_volume / 1e12
+
+    x0 = jnp.asarray([float(base.angle), float(base.speed), float(base.mass)])
+    fj = jax.jit(f)
+    jvp = jax.jit(lambda x, t: jax.jvp(lambda y: f(y, True), (x,), (t,))[1])
+    g = np.asarray(jax.jit(jax.grad(f))(x0))
+    assert np.all(np.isfinite(g))
+    # steps: small enough for the truncation error, large enough not to resolve the
+    # round-off (soft_volume is piecewise smooth: particles change bins)
+    for k, h in ((0, 1e-5), (1, 1.0)):
+        t = jnp.zeros(3).at[k].set(1.0)
+        jv = float(jvp(x0, t))
+        fd = (float(fj(x0.at[k].add(h))) - float(fj(x0.at[k].add(-h)))) / (2 * h)
+        assert abs(fd) > 0
+        np.testing.assert_allclose(jv, fd, rtol=1e-4)  # measured 1e-6 (angle), 1e-5 (speed)
+        np.testing.assert_allclose(g[k], jv, rtol=1e-8)
+
+
+def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, capsys):
+    sets = [a for s in SMALL_SETS for a in ("--set", s)]
+    full = tmp_path / "full.h5"
+    assert main(["run", "grazing-mars", "--out", str(full), *sets, "--quiet"]) == 0
+    # interrupt after the first chunk, then resume
+    part = tmp_path / "part.h5"
+    import jaxmpm.io as io
+
+    original = io.GrazingWriter.append_chunk
+    calls = {"n": 0}
+
+    def flaky(self, *a, **k):
+        original(self, *a, **k)
+        calls["n"] += 1
+        if calls["n"] == 2:  # the initial row, then one chunk
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(io.GrazingWriter, "append_chunk", flaky)
+    assert main(["run", "grazing-mars", "--out", str(part), *sets, "--quiet"]) == 130
+    monkeypatch.setattr(io.GrazingWriter, "append_chunk", original)
+    with h5py.File(part) as f:
+        assert f.attrs["status"] == "interrupted" and "outcome" not in f
+        assert 0 < int(f.attrs["steps_done"]) < int(f.attrs["steps_total"])
+    assert main(["run", "grazing-mars", "--out", str(part), "--resume", "--quiet"]) == 0
+    with h5py.File(full) as a, h5py.File(part) as b:
+        assert b.attrs["status"] == "complete"
+        for key in ("outcome/trench/depth", "outcome/ejecta/r", "outcome/ejecta/class",
+                    "budget/mass_free", "checkpoint/x", "checkpoint/stress"):
+            assert np.array_equal(a[key][()], b[key][()]), key
+    capsys.readouterr()
+    assert main(["info", str(full)]) == 0
+    out = capsys.readouterr().out
+    for word in ("trench:", "width:", "ejecta:", "Phobos", "Deimos", "budget:"):
+        assert word in out
+    assert main(["plot", str(full), "--out", str(tmp_path / "png")]) == 0
+    for name in ("configuration.png", "trench.png", "ejecta_budget.png", "captured_orbits.png"):
+        assert (tmp_path / "png" / name).stat().st_size > 10_000
+    # a resume of a complete run is refused with one line
+    assert main(["run", "grazing-mars", "--out", str(full), "--resume"]) == 2
+
+
+def test_presets_and_the_literal_table2_warning(capsys, tmp_path):
+    import jaxmpm.scenarios as S
+
+    s = S.get("grazing-mars").build()
+    r = float(jaxmpm.approach.impactor_radius(s.params.mass, s.params.density))
+    np.testing.assert_allclose(r, 4.7 * 11.08e3, rtol=1e-12)
+    big = S.get("grazing-mars").build(preset="rocky-0.011-mars")
+    r = float(jaxmpm.approach.impactor_radius(big.params.mass, big.params.density))
+    np.testing.assert_allclose(r, 825e3, rtol=2e-3)
+    with pytest.warns(UserWarning, match="1.19e\\+07 kg/m\\^3"):
+        S.get("grazing-mars").build(preset="table2-literal")
+    assert main(["run", "grazing-mars", "--out", str(tmp_path / "x.h5"), "--set",
+                 "angle=0"]) == 2
+    assert "angle" in capsys.readouterr().err
