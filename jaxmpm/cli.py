@@ -173,7 +173,8 @@ def cmd_info(args) -> int:
 def _info_orbits(path, f) -> int:
     import numpy as np
 
-    from .capture import Fragment, moon_table
+    from .capture import moon_table
+    from .io import read_fragments
 
     a = f.attrs
     cfg = json.loads(f["config"].attrs["config_json"])
@@ -195,10 +196,7 @@ def _info_orbits(path, f) -> int:
               f"({100 * m / total:.3g} % of the mass)")
     if "fragments" in f:
         g = f["fragments"]
-        frags = [Fragment(int(g["count"][k]), float(g["mass"][k]), g["r"][k], g["v"][k],
-                          {key: float(g[key][k]) for key in
-                           ("a", "e", "i", "a_eq", "periapsis", "apoapsis")})
-                 for k in range(g["mass"].shape[0])]
+        frags = read_fragments(g)
         print(f"fragments:   {len(frags)} (friends-of-friends, linking length "
               f"{float(g.attrs['linking_length']):.4g} m); largest:")
         print(moon_table(frags))
@@ -210,7 +208,8 @@ def _info_orbits(path, f) -> int:
 def _info_grazing(path, f) -> int:
     import numpy as np
 
-    from .capture import Fragment, moon_table
+    from .capture import moon_table
+    from .io import read_fragments
 
     a = f.attrs
     cfg = json.loads(f["config"].attrs["config_json"])
@@ -238,7 +237,6 @@ def _info_grazing(path, f) -> int:
         return 0
     t = f["outcome/trench"]
     w = t["width"][:]
-    third = max(1, len(w) // 3)
     dug = np.nonzero(w > 0)[0]
     print(f"trench:      length {float(t['length'][()]) / 1e3:.1f} km, max depth "
           f"{float(t['max_depth'][()]) / 1e3:.2f} km, volume {float(t['volume'][()]):.4g} m^3, "
@@ -249,17 +247,13 @@ def _info_grazing(path, f) -> int:
         print(f"width:       ends {np.mean(np.r_[seg[:k], seg[-k:]]) / 1e3:.0f} km, middle "
               f"{np.mean(seg[k:len(seg) - k] if len(seg) > 2 * k else seg) / 1e3:.0f} km, max "
               f"{seg.max() / 1e3:.0f} km (along {len(seg)} bins)")
-    del third
     e = f["outcome/ejecta"]
     print(f"ejecta:      captured {float(e['captured_mass'][()]):.4g} kg, escaped "
           f"{float(e['escaped_mass'][()]):.4g} kg, re-impacted "
           f"{float(e['reimpacted_mass'][()]):.4g} kg, still on the grid "
           f"{float(e['grid_mass'][()]):.4g} kg")
     g = f["outcome/fragments"]
-    frags = [Fragment(int(g["count"][k]), float(g["mass"][k]), g["r"][k], g["v"][k],
-                      {key: float(g[key][k]) for key in
-                       ("a", "e", "i", "a_eq", "periapsis", "apoapsis")})
-             for k in range(g["mass"].shape[0])]
+    frags = read_fragments(g)
     print(f"fragments:   {len(frags)} captured (friends-of-friends, linking length "
           f"{float(g.attrs['linking_length']) / 1e3:.4g} km)")
     print(moon_table(frags))

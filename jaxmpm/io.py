@@ -32,6 +32,8 @@ import numpy as np
 from .errors import ConfigError
 
 SCHEMA_VERSION = 1
+FRAGMENT_ELEMENTS = (("a", "m"), ("e", "1"), ("i", "rad"), ("a_eq", "m"), ("periapsis", "m"),
+                     ("apoapsis", "m"))
 
 
 def _units_2d(unit: str, dim: int) -> str:
@@ -90,6 +92,19 @@ class _Writer:
         n = ds.shape[0]
         ds.resize(n + value.shape[0], axis=0)
         ds[n:] = value
+
+    def _fragments(self, parent, frags, linking_length: float) -> None:
+        """``fragments/``: count, mass, centre-of-mass state and elements of each fragment."""
+        g = parent.create_group("fragments")
+        g.attrs["linking_length"] = linking_length
+        g.attrs["linking_length_units"] = "m"
+        cols = {"count": ([f.count for f in frags], "1"), "mass": ([f.mass for f in frags], "kg"),
+                "r": (np.reshape([f.r for f in frags], (-1, 3)), "m"),
+                "v": (np.reshape([f.v for f in frags], (-1, 3)), "m/s")}
+        for key, unit in FRAGMENT_ELEMENTS:
+            cols[key] = ([f.elements[key] for f in frags], unit)
+        for k, (v, unit) in cols.items():
+            self._data(g, k, np.asarray(v, float if k != "count" else int), unit)
 
     def close(self, status: str) -> None:
         if not self.f:
@@ -174,17 +189,7 @@ class OrbitWriter(_Writer):
         self.f.flush()
 
     def write_fragments(self, frags, linking_length: float) -> None:
-        g = self.f.create_group("fragments")
-        g.attrs["linking_length"] = linking_length
-        g.attrs["linking_length_units"] = "m"
-        cols = {"count": ([f.count for f in frags], "1"), "mass": ([f.mass for f in frags], "kg"),
-                "r": (np.reshape([f.r for f in frags], (-1, 3)), "m"),
-                "v": (np.reshape([f.v for f in frags], (-1, 3)), "m/s")}
-        for key, unit in (("a", "m"), ("e", "1"), ("i", "rad"), ("a_eq", "m"),
-                          ("periapsis", "m"), ("apoapsis", "m")):
-            cols[key] = ([f.elements[key] for f in frags], unit)
-        for k, (v, unit) in cols.items():
-            self._data(g, k, np.asarray(v, float if k != "count" else int), unit)
+        self._fragments(self.f, frags, linking_length)
         self.f.flush()
 
 
@@ -280,19 +285,18 @@ class GrazingWriter(_Writer):
             self._data(e, "class" if k == "klass" else k, np.asarray(getattr(ejecta, k)), unit)
         e.attrs["classes"] = ["captured", "re-impacted", "escaped"]
         e.attrs["class_minus_one"] = "on the grid at the end of the MPM phase"
-        g = out.create_group("fragments")
-        g.attrs["linking_length"] = linking_length
-        cols = {"count": ([f.count for f in fragments], "1"),
-                "mass": ([f.mass for f in fragments], "kg"),
-                "r": (np.reshape([f.r for f in fragments], (-1, 3)), "m"),
-                "v": (np.reshape([f.v for f in fragments], (-1, 3)), "m/s")}
-        for key, unit in (("a", "m"), ("e", "1"), ("i", "rad"), ("a_eq", "m"),
-                          ("periapsis", "m"), ("apoapsis", "m")):
-            cols[key] = ([f.elements[key] for f in fragments], unit)
-        for k, (v, unit) in cols.items():
-            self._data(g, k, np.asarray(v, float if k != "count" else int), unit)
+        self._fragments(out, fragments, linking_length)
         self.f.attrs["stage"] = "done"
         self.f.flush()
+
+
+def read_fragments(g) -> list:
+    """The fragments stored by a writer's ``fragments/`` group."""
+    from .capture import Fragment
+
+    return [Fragment(int(g["count"][k]), float(g["mass"][k]), g["r"][k], g["v"][k],
+                     {key: float(g[key][k]) for key, _ in FRAGMENT_ELEMENTS})
+            for k in range(g["mass"].shape[0])]
 
 
 def read(path) -> h5py.File:

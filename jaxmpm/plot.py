@@ -135,41 +135,49 @@ def _ellipse_xy(el, n=256):
     return np.asarray(r)
 
 
+def _mars_and_orbits(ax, el=None, max_orbits: int = 300, lim=None):
+    """Mars and the orbits of Phobos and Deimos to scale in the equatorial plane, and the
+    Kepler ellipses of the elements ``el`` (a dict of arrays), if given."""
+    from .constants import MOONS, SI
+
+    ax.add_patch(plt.Circle((0, 0), SI["mars_radius"] / 1e3, color="#c1440e", zorder=3,
+                            label="Mars"))
+    for name, c in (("Phobos", "k"), ("Deimos", "0.4")):
+        ax.add_patch(plt.Circle((0, 0), MOONS[name]["a"].to("km").value, fill=False, ls="--",
+                                color=c, lw=1.2, label=f"{name} orbit", zorder=4))
+    if el is not None and len(el["a_eq"]):
+        xy = _ellipse_xy({k: np.asarray(el[k])[:max_orbits] for k in el}) / 1e3
+        for k in range(len(xy)):
+            ax.plot(xy[k, :, 0], xy[k, :, 1], color="tab:blue", lw=0.5, alpha=0.6,
+                    label="captured orbits" if k == 0 else None)
+    lim = lim or 1.1 * MOONS["Deimos"]["a"].to("km").value
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [km]")
+    ax.set_ylabel("y [km]")
+
+
 def orbits_figure(f, path, max_orbits: int = 300):
     """Captured orbits (and where the others ended) in Mars's equatorial plane, to scale,
     with Mars and the orbits of Phobos and Deimos."""
-    from .constants import MOONS, SI
+    from .constants import MOONS
 
     out = f["outcome"]
     cls = out["class"][:]
     names = [str(c) for c in out.attrs["classes"]]
-    R = SI["mars_radius"] / 1e3
+    r = out["r"][:] / 1e3
+    cap = np.nonzero(cls == 0)[0][:max_orbits]
+    el = {k: out[k][:][cap] for k in ("a_eq", "e", "i", "raan", "argp")}
     fig, axes = plt.subplots(1, 2, figsize=(13, 6.2))
     for ax, extent in zip(axes, (30_000.0, None)):
-        ax.add_patch(plt.Circle((0, 0), R, color="#c1440e", zorder=3, label="Mars"))
-        for name, m, c in (("Phobos", MOONS["Phobos"], "k"), ("Deimos", MOONS["Deimos"], "0.4")):
-            a = m["a"].to("km").value
-            ax.add_patch(plt.Circle((0, 0), a, fill=False, ls="--", color=c, lw=1.2,
-                                    label=f"{name} orbit", zorder=4))
-        cap = np.nonzero(cls == 0)[0][:max_orbits]
-        if len(cap):
-            el = {k: out[k][:][cap] for k in ("a_eq", "e", "i", "raan", "argp")}
-            xy = _ellipse_xy(el) / 1e3
-            for k in range(len(cap)):
-                ax.plot(xy[k, :, 0], xy[k, :, 1], color="tab:blue", lw=0.4, alpha=0.5,
-                        label="captured orbits" if k == 0 else None)
-        r = out["r"][:] / 1e3
+        lim = extent or 1.1 * max(MOONS["Deimos"]["a"].to("km").value, float(np.abs(r).max()))
+        _mars_and_orbits(ax, el, max_orbits, lim)
         for k, colour in ((1, "tab:orange"), (2, "tab:green")):
             sel = cls == k
             if sel.any():
                 ax.scatter(r[sel, 0], r[sel, 1], s=3, color=colour,
                            label=f"{names[k]} (final position)", zorder=5)
-        lim = extent or 1.1 * max(MOONS["Deimos"]["a"].to("km").value, float(np.abs(r).max()))
-        ax.set_xlim(-lim, lim)
-        ax.set_ylim(-lim, lim)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x [km]")
-        ax.set_ylabel("y [km]")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[0].set_title("Mars equatorial plane (to scale)")
     axes[1].set_title("all final positions")
@@ -294,30 +302,17 @@ def ejecta_budget_figure(f, path):
 
 def grazing_orbits_figure(f, path):
     """Captured debris orbits in Mars's equatorial plane with Phobos and Deimos."""
-    from .constants import MOONS, SI
+    from .constants import SI
     from .orbits import elements
 
     e = f["outcome/ejecta"]
     cap = e["class"][:] == 0
-    R = SI["mars_radius"] / 1e3
     fig, ax = plt.subplots(figsize=(7, 7))
-    ax.add_patch(plt.Circle((0, 0), R, color="#c1440e", label="Mars"))
-    for name, m, c in (("Phobos", MOONS["Phobos"], "k"), ("Deimos", MOONS["Deimos"], "0.4")):
-        ax.add_patch(plt.Circle((0, 0), m["a"].to("km").value, fill=False, ls="--", color=c,
-                                label=f"{name} orbit"))
+    el = None
     if cap.any():
-        el = elements(e["r"][:][cap], e["v"][:][cap], SI["mars_gm"])
-        xy = _ellipse_xy({k: np.asarray(getattr(el, k)) for k in
-                          ("a_eq", "e", "i", "raan", "argp")}) / 1e3
-        for k in range(min(300, len(xy))):
-            ax.plot(xy[k, :, 0], xy[k, :, 1], color="tab:blue", lw=0.6,
-                    label="captured debris" if k == 0 else None)
-    lim = 1.1 * MOONS["Deimos"]["a"].to("km").value
-    ax.set_xlim(-lim, lim)
-    ax.set_ylim(-lim, lim)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [km]")
-    ax.set_ylabel("y [km]")
+        o = elements(e["r"][:][cap], e["v"][:][cap], SI["mars_gm"])
+        el = {k: np.asarray(getattr(o, k)) for k in ("a_eq", "e", "i", "raan", "argp")}
+    _mars_and_orbits(ax, el)
     ax.legend(fontsize=8, loc="upper right")
     ax.set_title(f"{f.attrs['scenario']}: {int(cap.sum())} captured particles, "
                  f"{float(e['captured_mass'][()]):.3g} kg")
