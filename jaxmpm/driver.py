@@ -158,7 +158,8 @@ def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
 
     With ``resume=True`` an interrupted file is continued from its checkpoint; the result
     is the same as an uninterrupted run's (same chunks, same compiled steps).
-    Returns :class:`jaxmpm.grazing.Outcome`.
+    Returns ``(outcome, fragments)``: a :class:`jaxmpm.grazing.Outcome` (its ``budget`` is in
+    the file) and the captured fragments.
     """
     import math
 
