@@ -4,7 +4,7 @@ The impactor is given by its state at first contact with the planet: impact angl
 from the local horizontal, speed ``v_c``, azimuth ``psi`` (direction of the horizontal
 velocity, clockwise from north), and the contact point (latitude, longitude), plus its mass
 ``m`` and density ``rho`` (radius ``r_i = (3 m / (4 pi rho))^(1/3)``; never mass and radius
-independently, see REFERENCE.md on the seed's Table 2).  At contact the impactor's centre is
+independently, see docs/REFERENCE.md on the seed's Table 2).  At contact the impactor's centre is
 at ``(R + r_i) u`` (``u`` the unit vector to the contact point) with velocity
 ``v_c (cos(theta) h - sin(theta) u)``, ``h`` the horizontal unit vector along ``psi``.
 

@@ -58,7 +58,7 @@ def _resume_config(args, scenario) -> dict:
     if args.set:
         raise ConfigError("--set is invalid with --resume: the run continues with the "
                           "configuration stored in its file")
-    with read(args.out) as f:
+    with read(args.out, name="--out") as f:
         if f.attrs.get("scenario") != scenario.name:
             raise ConfigError(f"--out = {args.out!r} is invalid for --resume: it holds a "
                               f"{f.attrs.get('scenario')!r} run, not {scenario.name!r}")
@@ -153,7 +153,7 @@ def cmd_info(args) -> int:
             print(f"energy:      initial {e[0]:.6g} {unit}, final {e[-1]:.6g} {unit}; "
                   f"max |drift| {100 * np.max(np.abs(e - e[0])) / abs(e[0]):.3g} %"
                   if e[0] else f"energy: initial 0, final {e[-1]:.6g} {unit}")
-            print(f"kinetic:     min {d['kinetic_energy'][:].min():.6g}, strain: max "
+            print(f"kinetic:     min {d['kinetic_energy'][:].min():.6g} {unit}, strain: max "
                   f"{d['strain_energy'][:].max():.6g} {unit}")
             print(f"momentum:    initial {np.array2string(p[0], precision=6)}, max |change| "
                   f"{np.max(np.abs(p - p[0])):.3g} {d['momentum'].attrs['units']}")
@@ -261,8 +261,21 @@ def _info_grazing(path, f) -> int:
 
 
 def cmd_plot(args) -> int:
+    import os
+
+    from .io import read
     from .plot import plot_run
 
+    read(args.file).close()  # a bad input file is refused before anything is created
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise ConfigError(f"--out = {args.out!r} cannot be written: it is a file, not a "
+                          "directory")
+    try:
+        os.makedirs(args.out, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"--out = {args.out!r} cannot be written: {e.strerror}") from None
+    if not os.access(args.out, os.W_OK):
+        raise ConfigError(f"--out = {args.out!r} cannot be written: permission denied")
     for p in plot_run(args.file, args.out):
         print(f"wrote {p}")
     return 0

@@ -1,7 +1,7 @@
 """Run a scenario in jitted chunks: progress shown, the HDF5 file written as it goes.
 
-The chunk function (``frame_every`` steps of ``lax.scan``, recording diagnostics every step)
-compiles once; between chunks the driver writes the diagnostics and a particle snapshot and
+The chunk function (the steps between two snapshots, one ``lax.scan`` recording diagnostics
+every step) compiles once per chunk size (at most two); between chunks the driver writes the diagnostics and a particle snapshot and
 flushes the file, so an interrupted run keeps every finished chunk.
 """
 
@@ -37,11 +37,11 @@ def observer(model: MPM, body_id: np.ndarray, n_bodies: int):
     return observe
 
 
-def make_chunk(setup: Setup):
-    """The jitted function advancing ``frame_every`` steps and returning their diagnostics."""
+def make_chunk(setup: Setup, steps: int):
+    """The jitted function advancing ``steps`` steps and returning their diagnostics."""
     model = setup.model
     observe = observer(model, setup.body_id, len(setup.bodies))
-    chunk = trajectory(lambda s: step(model, s), setup.frame_every, observe)
+    chunk = trajectory(lambda s: step(model, s), steps, observe)
     return eqx.filter_jit(chunk), observe
 
 
@@ -76,8 +76,14 @@ def run(setup: Setup, out: str | None = None, scenario: str = "", progress: bool
     On KeyboardInterrupt the file is closed with ``status = "interrupted"`` and keeps every
     finished chunk; a runtime error (NaN, CFL) closes it with ``status = "failed: ..."``.
     """
+    from .scenarios.base import chunk_schedule
+
     writer = RunWriter(out, setup, scenario, __version__) if out else None
-    chunk, observe = make_chunk(setup)
+    sizes = chunk_schedule(setup.n_steps, setup.config.get("frames", 1))
+    chunks = {}
+    for k in sizes:
+        if k not in chunks:
+            chunks[k], observe = make_chunk(setup, k)
     state = setup.state
     rows = [jax.tree.map(lambda a: np.asarray(a)[None], observe(state))]
     with _Status(writer), tqdm(total=setup.n_steps, unit="step", disable=not progress,
@@ -87,16 +93,16 @@ def run(setup: Setup, out: str | None = None, scenario: str = "", progress: bool
             writer.append_snapshot(state, 0)
             writer.progress(0)
         done = 0
-        while done < setup.n_steps:
-            state, d = chunk(state)
+        for k in sizes:
+            state, d = chunks[k](state)
             d = jax.tree.map(np.asarray, d)
-            done += setup.frame_every
+            done += k
             rows.append(d)
             if writer:
                 writer.append_diagnostics(d)
                 writer.append_snapshot(state, done)
                 writer.progress(done)
-            bar.update(setup.frame_every)
+            bar.update(k)
     return state, {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
 
 
@@ -151,6 +157,14 @@ def run_orbits(setup, out: str | None = None, scenario: str = "orbits", progress
     return res
 
 
+def _remaining(sizes: list[int], done: int) -> list[int]:
+    """The chunks still to run after ``done`` steps (a resumed run restarts at a boundary)."""
+    edges = np.cumsum([0] + sizes)
+    if done not in edges:
+        raise ValueError(f"steps_done = {done} is not at a chunk boundary of {sizes}")
+    return sizes[int(np.searchsorted(edges, done)):]
+
+
 def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
                 progress: bool = True, resume: bool = False):
     """The grazing impact as a long run: the MPM phase in jitted chunks (budgets, snapshots
@@ -161,8 +175,6 @@ def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
     Returns ``(outcome, fragments)``: a :class:`jaxmpm.grazing.Outcome` (its ``budget`` is in
     the file) and the captured fragments.
     """
-    import math
-
     from . import grazing as gz
     from .capture import CAPTURED, fragments
     from .io import GrazingWriter
@@ -170,8 +182,10 @@ def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
     cfg = setup.cfg
     start = eqx.filter_jit(gz.initial)(setup.params, cfg)  # compiled as inside simulate
     model = gz.model_for(cfg)
+    from .scenarios.base import chunk_schedule
+
     n = gz.n_steps(cfg)
-    every = max(1, math.ceil(n / setup.frames))
+    sizes = chunk_schedule(n, setup.frames)
     step_fn = lambda c: gz.coupled_step(model, c)  # noqa: E731
     chunks = {}
 
@@ -198,8 +212,7 @@ def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
     with _Status(writer):
         with tqdm(total=n, initial=done, unit="step", disable=not progress, file=sys.stderr,
                   desc=f"{scenario}: MPM", dynamic_ncols=True) as bar:
-            while done < n:
-                k = min(every, n - done)
+            for k in _remaining(sizes, done):
                 c, rows = chunk(k)(c)
                 done += k
                 if writer:

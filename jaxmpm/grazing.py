@@ -53,7 +53,7 @@ from .state import Particles, State
 ON_GRID, FREE, LANDED = 0, 1, 2
 PHASES = ("on grid", "free flight", "landed")
 
-#: Materials (REFERENCE.md, "Materials"): E [Pa], nu, rho [kg/m^3].
+#: Materials (docs/REFERENCE.md, "Materials"): E [Pa], nu, rho [kg/m^3].
 MATERIALS = {
     "topsoil": (50e6, 0.3, 1500.0),
     "ice": (9.5e9, 0.32, 920.0),
@@ -120,6 +120,9 @@ class GrazingConfig:
         require(self.width > 0, "width", self.width, "> 0 [m]")
         require(0 <= self.upstream < 1, "upstream", self.upstream, "in [0, 1)")
         require(self.spacing > 0, "spacing", self.spacing, "> 0 [m]")
+        require(self.length >= 2 * self.spacing and self.width >= 2 * self.spacing, "spacing",
+                self.spacing, f"<= half the patch length and width ({min(self.length, self.width) / 2:g} m), "
+                "so that the trench map has at least one bin")
         require(self.impactor_particles >= 1, "impactor_particles", self.impactor_particles,
                 ">= 1")
         for name, t in self.layers:

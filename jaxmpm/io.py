@@ -62,8 +62,9 @@ class _Writer:
         self.path = os.fspath(path)
         try:
             self.f = h5py.File(self.path, "w")
-        except OSError as e:
-            raise ConfigError(f"--out = {self.path!r} cannot be written: {e}") from None
+        except OSError:
+            raise ConfigError(f"--out = {self.path!r} cannot be written (HDF5 could not create "
+                              "it there)") from None
         self.f.attrs.update(schema_version=SCHEMA_VERSION, jaxmpm_version=version, kind=kind,
                             scenario=scenario, status="running", complete=False,
                             created=datetime.datetime.now(datetime.UTC).isoformat())
@@ -299,21 +300,24 @@ def read_fragments(g) -> list:
             for k in range(g["mass"].shape[0])]
 
 
-def read(path) -> h5py.File:
-    """Open a run file for reading, with a clear error if it is not one."""
+def read(path, name: str = "FILE") -> h5py.File:
+    """Open a run file for reading, with a clear error (naming ``name``) if it is not one."""
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise ConfigError(f"{name} = {path!r} is invalid: it is a directory, not a run file")
     if not os.path.isfile(path):
-        raise ConfigError(f"FILE = {path!r} is invalid: no such file")
+        raise ConfigError(f"{name} = {path!r} is invalid: no such file")
     try:
         f = h5py.File(path, "r")
-    except OSError as e:
-        raise ConfigError(f"FILE = {path!r} is invalid: not an HDF5 file ({e})") from None
+    except OSError:
+        raise ConfigError(f"{name} = {path!r} is invalid: not an HDF5 file") from None
     if "schema_version" not in f.attrs:
         f.close()
-        raise ConfigError(f"FILE = {path!r} is invalid: not a jaxmpm run file (no schema_version)")
+        raise ConfigError(f"{name} = {path!r} is invalid: not a jaxmpm run file "
+                          "(no schema_version)")
     if int(f.attrs["schema_version"]) > SCHEMA_VERSION:
         v = int(f.attrs["schema_version"])
         f.close()
-        raise ConfigError(f"FILE = {path!r} has schema_version {v}: this jaxmpm reads <= "
+        raise ConfigError(f"{name} = {path!r} has schema_version {v}: this jaxmpm reads <= "
                           f"{SCHEMA_VERSION}; upgrade jaxmpm")
     return f

@@ -128,9 +128,15 @@ def _constrain(model: MPM, nodes, p):
 
 
 def _divide(p, m, cutoff):
-    """``p / m`` where ``m > cutoff``, else 0, with finite gradients (double where)."""
-    active = (m > cutoff)[:, None]
-    return jnp.where(active, p / jnp.where(active, m[:, None], 1.0), 0.0)
+    """``p / m`` where ``m > cutoff``, else 0, with finite gradients (double where).
+
+    Written as ``p * (1/m)``: the JVP of a quotient forms ``p dm`` before dividing by
+    ``m^2``, which overflows float32 for planetary masses (1e21 kg m/s x 1e17 kg); the
+    reciprocal's tangent ``-dm / m^2`` stays in range.
+    """
+    active = m > cutoff
+    inv = jnp.where(active, 1.0 / jnp.where(active, m, 1.0), 0.0)
+    return p * inv[:, None]
 
 
 def _internal_force(p: Particles, dN) -> Float[Array, "n k dim"]:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+import json
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -173,14 +175,14 @@ def orbits_figure(f, path, max_orbits: int = 300):
     for ax, extent in zip(axes, (30_000.0, None)):
         lim = extent or 1.1 * max(MOONS["Deimos"]["a"].to("km").value, float(np.abs(r).max()))
         _mars_and_orbits(ax, el, max_orbits, lim)
-        for k, colour in ((1, "tab:orange"), (2, "tab:green")):
+        for k, colour in ((0, "tab:blue"), (1, "tab:orange"), (2, "tab:green")):
             sel = cls == k
             if sel.any():
                 ax.scatter(r[sel, 0], r[sel, 1], s=3, color=colour,
                            label=f"{names[k]} (final position)", zorder=5)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title("Mars equatorial plane (to scale)")
-    axes[1].set_title("all final positions")
+        ax.legend(loc="upper right", fontsize=8)
+    axes[0].set_title("Mars equatorial plane (to scale), inner 30,000 km")
+    axes[1].set_title("whole extent of the final positions")
     fig.suptitle(f"{f.attrs['scenario']}: {int((cls == 0).sum())} captured, "
                  f"{int((cls == 1).sum())} re-impacted, {int((cls == 2).sum())} escaped")
     fig.tight_layout()
@@ -285,7 +287,8 @@ def ejecta_budget_figure(f, path):
     ax.legend(fontsize=8)
     cls, tt = e["class"][:], e["t"][:]
     t0 = t[-1]
-    grid_t = np.geomspace(max(1.0, 1e-3 * (tt.max() - t0)), max(2.0, tt.max() - t0), 200) + t0
+    t_end = float(json.loads(f["config"].attrs["config_json"])["t_end"])
+    grid_t = np.geomspace(1.0, max(2.0, t_end - t0), 200) + t0
     for k, lab in ((1, "re-impacted"), (2, "escaped")):
         sel = (cls == k) & (e["fate"][:] >= 0)
         ax2.plot(grid_t, [mass[sel & (tt <= g)].sum() for g in grid_t], label=lab)

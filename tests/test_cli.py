@@ -298,8 +298,8 @@ def test_interrupted_run_keeps_the_first_chunk(tmp_path, capsys, monkeypatch, ru
     real = jaxmpm.driver.make_chunk
     calls = []
 
-    def make_chunk(setup):
-        chunk, observe = real(setup)
+    def make_chunk(setup, *args):
+        chunk, observe = real(setup, *args)
 
         def interrupting(state):
             calls.append(1)

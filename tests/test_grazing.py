@@ -200,3 +200,36 @@ def test_presets_and_the_literal_table2_warning(capsys, tmp_path):
     assert main(["run", "grazing-mars", "--out", str(tmp_path / "x.h5"), "--set",
                  "angle=0"]) == 2
     assert "angle" in capsys.readouterr().err
+
+
+def test_float32_forward_mode_is_finite_and_agrees_with_float64():
+    """Planetary masses overflow float32 in a quotient's JVP unless the step divides by the
+    reciprocal; this guards it."""
+    vals = {}
+    for dtype in ("float32", "float64"):
+        cfg = dataclasses.replace(CFG, mpm_duration=15.0, dtype=dtype)
+        base = cfg.nominal()
+        dp = jax.tree.map(jnp.zeros_like, base)
+        dp = eqx.tree_at(lambda q: q.angle, dp, jnp.asarray(1.0))
+        _, t = jax.jit(lambda p, d: jax.jvp(
+            lambda q: gz.simulate(q, cfg, forward_mode=True).trench.soft_volume, (p,), (d,)))(
+            base, dp)
+        vals[dtype] = float(t)
+    assert np.isfinite(vals["float32"])
+    # float32 round-off through 15 s of contact: measured 3e-7 relative
+    np.testing.assert_allclose(vals["float32"], vals["float64"], rtol=1e-4)
+
+
+def test_plot_refuses_an_unwritable_directory_in_one_line(tmp_path, capsys):
+    run = tmp_path / "o.h5"
+    assert main(["run", "orbits", "--out", str(run), "--set", "count=8", "--set",
+                 "t_end=100", "--quiet"]) == 0
+    capsys.readouterr()
+    not_a_dir = tmp_path / "file.txt"
+    not_a_dir.write_text("x")
+    for out in (str(not_a_dir), "/proc/jaxmpm-plots"):
+        assert main(["plot", str(run), "--out", out]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--out" in err[0]
+    assert main(["plot", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "p")]) == 2
+    assert not (tmp_path / "p").exists()

@@ -121,17 +121,24 @@ class Setup(NamedTuple):
     model: MPM
     state: State
     n_steps: int
-    frame_every: int  # steps between particle snapshots
+    frame_every: int  # mean number of steps between particle snapshots
     config: dict[str, Any]
     body_id: np.ndarray  # (n,) int: which body each particle belongs to
     bodies: tuple[str, ...]  # body names
 
 
 def steps_and_stride(t_end: float, dt: float, frames: int) -> tuple[int, int]:
-    """Number of steps covering ``t_end`` (rounded up to whole frames) and the frame stride."""
+    """Number of steps covering ``t_end`` and the mean number of steps between snapshots."""
     n = max(1, math.ceil(t_end / dt - 1e-9))
-    every = max(1, math.ceil(n / frames))
-    return every * math.ceil(n / every), every
+    return n, max(1, round(n / frames))
+
+
+def chunk_schedule(n: int, frames: int) -> list[int]:
+    """Steps of each chunk between snapshots: ``frames`` chunks (at most ``n``) covering
+    exactly ``n`` steps, of at most two sizes (so at most two compilations)."""
+    frames = max(1, min(frames, n))
+    edges = np.round(np.linspace(0, n, frames + 1)).astype(int)
+    return [int(k) for k in np.diff(edges)]
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from .base import Parameter, Scenario, at_least, positive, register
 
 PHOBOS_RADIUS = 11.08e3
 
-#: The seed's Table 2 read two consistent ways, and literally (REFERENCE.md).
+#: The seed's Table 2 read two consistent ways, and literally (docs/REFERENCE.md).
 PRESETS = {
     # a rocky body of the Table's radius (4.7 Phobos radii = 52 km)
     "rocky-52km": {"mass": 3000.0 * 4 / 3 * math.pi * (4.7 * PHOBOS_RADIUS) ** 3,
@@ -44,7 +44,7 @@ def _build(c) -> GrazingSetup:
         warnings.warn(
             f"preset table2-literal: {mass:.4g} kg in a 52.1 km sphere implies a density of "
             f"{density:.3g} kg/m^3, about 1500 times that of iron: physically impossible "
-            "(REFERENCE.md, Table 2); it runs only to reproduce the seed literally",
+            "(docs/REFERENCE.md, Table 2); it runs only to reproduce the seed literally",
             stacklevel=2)
     layers = tuple((n, c[f"{n}_thickness"]) for n in ("topsoil", "ice", "soil")
                    if c[f"{n}_thickness"] > 0)
@@ -102,7 +102,8 @@ GRAZING = register(Scenario(
         positive("zone_radius", 150e3, "m", "collision zone radius about the contact point"),
         positive("mpm_duration", 600.0, "s", "duration of the MPM phase"),
         Parameter("courant", 0.3, "", "Courant number", "in (0, 1]", lambda v: 0 < v <= 1),
-        positive("t_end", SI["phobos_month"], "s", "end of the free flight (from contact)"),
+        Parameter("t_end", SI["phobos_month"], "s", "end of the free flight (from contact)",
+                  "> mpm_duration", lambda v: v > 0),
         Parameter("j2", True, "-", "Mars's J2 in the free flight"),
         Parameter("capture_margin", 0.0, "m", "periapsis margin above the surface", ">= 0",
                   lambda v: v >= 0),
