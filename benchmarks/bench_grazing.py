@@ -47,8 +47,7 @@ def one(spacing: float, dtype: str) -> dict:
     gz.control_surface(cfg)
     rec["control_run_s"] = round(time.perf_counter() - t, 2)
     t = time.perf_counter()
-    tr = jax.block_until_ready(eqx.filter_jit(gz.trench)(cfg, start.coupled.state.particles.x,
-                                                          final, start.n_patch))
+    tr = jax.block_until_ready(eqx.filter_jit(gz.trench)(cfg, final, start.n_patch))
     ej = jax.block_until_ready(eqx.filter_jit(gz.ejecta)(cfg, start, final, gz.gravity_for(cfg)))
     rec["trench_and_flight_s"] = round(time.perf_counter() - t, 2)
     rec.update(particles=n, grid_cells=list(model.grid.cells), mpm_steps=steps,

@@ -37,7 +37,6 @@ def load_problem(ref_dir):
 
 
 def build(bc, n, checks, sort, dtype="float32"):
-    import jax.numpy as jnp
 
     import jaxmpm
 

@@ -171,7 +171,6 @@ def cmd_info(args) -> int:
 
 
 def _info_orbits(path, f) -> int:
-    import numpy as np
 
     from .capture import moon_table
     from .io import read_fragments

@@ -222,8 +222,7 @@ def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
             print(f"{scenario}: trench (with a control run of the patch alone) and the free "
                   f"flight of {int(np.sum(np.asarray(c.phase) == gz.FREE))} particles to "
                   f"t = {cfg.t_end:.6g} s ...", file=sys.stderr)
-        x0 = start.coupled.state.particles.x
-        tr = eqx.filter_jit(gz.trench)(cfg, x0, c, start.n_patch)
+        tr = eqx.filter_jit(gz.trench)(cfg, c, start.n_patch)
         ej = eqx.filter_jit(gz.ejecta)(cfg, start, c, gz.gravity_for(cfg))
         cap = np.asarray(ej.klass) == CAPTURED
         mass = np.asarray(c.state.particles.mass)

@@ -41,7 +41,7 @@ from . import approach as ap
 from .boundary import ReflectingSphere
 from .capture import CAPTURED, CLASS_ESCAPED, CLASS_REIMPACTED, Criteria, capture_weight, classify
 from .constants import SI
-from .errors import ConfigError, require
+from .errors import require
 from .forces import PointMassGravity
 from .gravity import ESCAPED, REIMPACTED, PlanetGravity, fly, kdk
 from .grid import Grid
@@ -333,8 +333,10 @@ class Start(NamedTuple):
     n_patch: int
 
 
-def initial(params: ImpactParams, cfg: GrazingConfig) -> Start:
-    """Patch at rest (geostatic stress) and the impactor at zone entry, in the site frame."""
+def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None) -> Start:
+    """Patch at rest (geostatic stress) and the impactor at zone entry, in the site frame.
+
+    ``adjoint``: the diffrax adjoint of the approach (``diffrax.ForwardMode()`` for jvp)."""
     dtype = jnp.dtype(cfg.dtype)
     R = SI["mars_radius"]
     p = patch(cfg)
@@ -342,7 +344,7 @@ def initial(params: ImpactParams, cfg: GrazingConfig) -> Start:
                       mass=params.mass, density=params.density,
                       latitude=jnp.asarray(cfg.latitude), longitude=jnp.asarray(cfg.longitude))
     a = ap.approach(imp, start_distance=cfg.start_distance, zone_radius=cfg.zone_radius,
-                    rtol=1e-10, adjoint=_ADJOINT.get())
+                    rtol=1e-10, adjoint=adjoint)
     axes = site_axes(jnp.asarray(cfg.latitude), jnp.asarray(cfg.longitude), params.azimuth)
     centre = to_site(a.entry_r[None], axes, R)[0]
     v_site = a.entry_v @ axes.T
@@ -376,18 +378,6 @@ def initial(params: ImpactParams, cfg: GrazingConfig) -> Start:
     return Start(Coupled(st, phase), a.entry_time, axes, len(p.x))
 
 
-class _AdjointChoice:
-    """Which diffrax adjoint the solves inside simulate use (forward mode needs its own)."""
-
-    value = None
-
-    def get(self):
-        import diffrax
-
-        return self.value or diffrax.RecursiveCheckpointAdjoint()
-
-
-_ADJOINT = _AdjointChoice()
 
 
 def coupled_step(model: MPM, c: Coupled) -> Coupled:
@@ -507,13 +497,13 @@ def control_surface(cfg: GrazingConfig) -> np.ndarray:
         return pool.submit(run).result()
 
 
-def trench(cfg: GrazingConfig, x0, c: Coupled, n_patch: int) -> Trench:
+def trench(cfg: GrazingConfig, c: Coupled, n_patch: int) -> Trench:
+    """The trench of state ``c`` against the control surface (see :func:`control_surface`)."""
     p = patch(cfg)
     s_edges, w_edges = trench_bins(cfg)
     ns, nw = len(s_edges) - 1, len(w_edges) - 1
     bin_size = float(s_edges[1] - s_edges[0])
     top0 = jnp.asarray(control_surface(cfg))
-    x = c.state.particles.x
     top1, b, alt, resting = _surface(cfg, c, n_patch)
     depth = jnp.maximum(top0 - top1, 0.0)
     # material on top: the particle whose altitude is the column maximum
@@ -566,7 +556,7 @@ class Ejecta(NamedTuple):
 
 
 def ejecta(cfg: GrazingConfig, start: Start, c: Coupled, gravity: PlanetGravity,
-           idx=None) -> Ejecta:
+           idx=None, adjoint=None) -> Ejecta:
     """Free flight (diffrax, point mass + J2) of every particle off the grid, to ``t_end``,
     then classification.  Particles on the grid or landed are not propagated (their flight
     has zero length)."""
@@ -583,7 +573,7 @@ def ejecta(cfg: GrazingConfig, start: Start, c: Coupled, gravity: PlanetGravity,
     f = jax.vmap(lambda r, v, t1: fly(gravity, r, v, t0, t1, surface_radius=R,
                                       escape_radius=0.49 * SI["mars_hill_radius"],
                                       rtol=cfg.rtol, atol=cfg.atol, throw=False,
-                                      adjoint=_ADJOINT.get()))(r_pc, v_pc, t1)
+                                      adjoint=adjoint))(r_pc, v_pc, t1)
     cls = classify(f.r, f.v, f.fate, SI["mars_gm"], crit)
     cls = jnp.where(free, cls, jnp.where(phase == LANDED, CLASS_REIMPACTED, -1))
     w = jnp.where(free & (f.fate != REIMPACTED) & (f.fate != ESCAPED),
@@ -620,16 +610,12 @@ def simulate(params: ImpactParams, cfg: GrazingConfig, forward_mode: bool = Fals
     """
     import diffrax
 
-    _ADJOINT.value = diffrax.ForwardMode() if forward_mode else None
-    try:
-        start = initial(params, cfg)
-        model = model_for(cfg)
-        run = trajectory(lambda c: coupled_step(model, c), n_steps(cfg), budget,
-                         checkpoints=None if forward_mode else cfg.checkpoints)
-        final, hist = run(start.coupled)
-        x0 = start.coupled.state.particles.x
-        tr = trench(cfg, x0, final, start.n_patch)
-        ej = ejecta(cfg, start, final, gravity_for(cfg))
-    finally:
-        _ADJOINT.value = None
+    adjoint = diffrax.ForwardMode() if forward_mode else None
+    start = initial(params, cfg, adjoint)
+    model = model_for(cfg)
+    run = trajectory(lambda c: coupled_step(model, c), n_steps(cfg), budget,
+                     checkpoints=None if forward_mode else cfg.checkpoints)
+    final, hist = run(start.coupled)
+    tr = trench(cfg, final, start.n_patch)
+    ej = ejecta(cfg, start, final, gravity_for(cfg), adjoint=adjoint)
     return Outcome(trench=tr, ejecta=ej, budget=hist, final=final, entry_time=start.entry_time)

@@ -8,7 +8,6 @@ asserted.)
 """
 
 import dataclasses
-import math
 
 import equinox as eqx
 import h5py

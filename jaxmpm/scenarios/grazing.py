@@ -51,18 +51,15 @@ def _build(c) -> GrazingSetup:
     if not layers:
         raise ConfigError("topsoil_thickness, ice_thickness, soil_thickness = 0 are invalid: "
                           "at least one layer must be thicker than 0 m")
-    try:
-        cfg = GrazingConfig(
-            length=c["length"], width=c["width"], layers=layers, spacing=c["spacing"],
-            impactor_particles=c["impactor_particles"], cores=CORES[c["cores"]],
-            height=c["height"], latitude=math.radians(c["latitude"]),
-            longitude=math.radians(c["longitude"]), zone_radius=c["zone_radius"],
-            mpm_duration=c["mpm_duration"], courant=c["courant"], t_end=c["t_end"],
-            j2=c["j2"], margin_capture=c["capture_margin"], dtype=c["dtype"],
-            nominal_angle=math.radians(c["angle"]), nominal_speed=c["speed"],
-            nominal_mass=mass, nominal_density=density)
-    except ConfigError:
-        raise
+    cfg = GrazingConfig(
+        length=c["length"], width=c["width"], layers=layers, spacing=c["spacing"],
+        impactor_particles=c["impactor_particles"], cores=CORES[c["cores"]],
+        height=c["height"], latitude=math.radians(c["latitude"]),
+        longitude=math.radians(c["longitude"]), zone_radius=c["zone_radius"],
+        mpm_duration=c["mpm_duration"], courant=c["courant"], t_end=c["t_end"],
+        j2=c["j2"], margin_capture=c["capture_margin"], dtype=c["dtype"],
+        nominal_angle=math.radians(c["angle"]), nominal_speed=c["speed"],
+        nominal_mass=mass, nominal_density=density)
     params = impact_params(math.radians(c["angle"]), c["speed"], mass, density,
                            math.radians(c["azimuth"]))
     return GrazingSetup(params, cfg, dict(c), c["frames"])
