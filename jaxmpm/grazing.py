@@ -48,6 +48,7 @@ from .grid import Grid
 from .loop import trajectory
 from .materials import LinearElastic
 from .mpm import MPM, step
+from .plasticity import DruckerPrager
 from .state import Particles, State
 
 ON_GRID, FREE, LANDED = 0, 1, 2
@@ -62,6 +63,20 @@ MATERIALS = {
     "iron": (200e9, 0.29, 7800.0),
 }
 LAYERS = ("topsoil", "ice", "soil")
+
+#: Strength (:class:`jaxmpm.plasticity.DruckerPrager`): cohesion c [Pa], friction mu =
+#: tan(phi), von Mises cap Y_max [Pa], tensile strength T [Pa].  Regolith and soil from
+#: docs/REFERENCE.md (Viking: c 0.2-10 kPa, phi 27-39 deg; megaregolith phi 30-40 deg);
+#: ice, basalt and iron are the damaged-material values of impact codes (Collins, Melosh &
+#: Ivanov 2004; Bray et al. 2008 for ice): representative, not fitted.
+STRENGTH = {
+    "topsoil": (5e3, math.tan(math.radians(33.0)), 1e9, 5e3),
+    "ice": (1e6, 0.5, 100e6, 1e6),
+    "soil": (100e3, math.tan(math.radians(35.0)), 1e9, 100e3),
+    "basalt": (10e6, 0.6, 3.5e9, 10e6),
+    "iron": (1e9, 0.0, 1e9, 1e9),
+}
+STRENGTH_MODELS = ("drucker-prager", "elastic")
 
 
 class ImpactParams(eqx.Module):
@@ -108,6 +123,7 @@ class GrazingConfig:
     margin_capture: float = 0.0  # periapsis margin above the surface for capture [m]
     trench_threshold: float = 0.0  # depth counted as trench [m]; 0: half the top layer
     dtype: str = "float32"
+    strength: str = "drucker-prager"  # or "elastic" (linear elasticity only, as the seed)
     checkpoints: object = None  # reverse-mode checkpointing of the MPM loop (see loop.py)
     # nominal parameters: they size the grid and the time step (params may vary around them)
     nominal_angle: float = math.radians(10.0)
@@ -138,6 +154,8 @@ class GrazingConfig:
         require(self.t_end > self.mpm_duration, "t_end", self.t_end,
                 f"> mpm_duration ({self.mpm_duration} s)")
         require(self.dtype in ("float32", "float64"), "dtype", self.dtype, "float32 or float64")
+        require(self.strength in STRENGTH_MODELS, "strength", self.strength,
+                f"one of {STRENGTH_MODELS}")
 
     @property
     def thickness(self) -> float:
@@ -288,18 +306,25 @@ class Coupled(eqx.Module):
     phase: Int[Array, " n"]  # ON_GRID, FREE or LANDED
 
 
+def strength_for(cfg: GrazingConfig, dtype) -> DruckerPrager | None:
+    if cfg.strength == "elastic":
+        return None
+    return DruckerPrager(*zip(*(STRENGTH[n] for n in material_names(cfg))), dtype=dtype)
+
+
 def model_for(cfg: GrazingConfig) -> MPM:
     dtype = jnp.dtype(cfg.dtype)
     R = SI["mars_radius"]
     with jax.ensure_compile_time_eval():
         centre = jnp.asarray([0.0, 0.0, -R], dtype)
         mats = materials(cfg, dtype)
+        strength = strength_for(cfg, dtype)
     grid = grid_for(cfg)
     return MPM(grid=grid, materials=mats, body_force=PointMassGravity(centre, SI["mars_gm"], dtype),
                boundaries=(ReflectingSphere(centre, R - cfg.thickness, dtype),),
                dt=stable_dt(cfg), mass_cutoff=1e-9 * float(
                    np.min(patch(cfg).volume) * min(MATERIALS[n][2] for n in mats.names)),
-               scheme="musl", checks=True)
+               scheme="musl", checks=True, strength=strength)
 
 
 def _geostatic(cfg, x, material, dtype):

@@ -11,7 +11,9 @@ The step reads in the order of the algorithm (seed, eqs. 1-12; Chen & Brannon 20
 5. MUSL remap: ``p_i^{n+1} = sum_p N_ip m_p v_p^{n+1}`` (weights at ``x^n``), boundary
    conditions, ``v_i^{n+1} = p_i^{n+1} / m_i``;
 6. strain increment ``d eps_p = dt sym(sum_i v_i^{n+1} (x) grad N_ip)``;
-7. stress ``sigma_p += C d eps_p`` (6x6 Voigt stiffness), volume ``V_p *= 1 + tr d eps_p``.
+7. stress ``sigma_p += C d eps_p`` (6x6 Voigt stiffness), volume ``V_p *= 1 + tr d eps_p``;
+   with a strength model (:mod:`jaxmpm.plasticity`) the trial stress is then returned to
+   the yield surface.
 
 USF does 2 and 5-7 first (stress from the velocities at the start of the step), then the
 force scatter, 3 and 4.  Plain USL is not offered: its strain rate from ``(p + dt f)/m`` at
@@ -34,6 +36,7 @@ from .errors import ConfigError, require
 from .forces import AbstractBodyForce, UniformBodyForce
 from .grid import Grid, g2p, p2g, stencil
 from .materials import LinearElastic, strain_to_voigt, voigt_to_tensor
+from .plasticity import DruckerPrager
 from .state import Particles, State
 
 SCHEMES = ("musl", "usf")
@@ -59,6 +62,7 @@ class MPM(eqx.Module):
     mass_cutoff: float = eqx.field(static=True)
     scheme: str = eqx.field(static=True, default="musl")
     checks: bool = eqx.field(static=True, default=True)
+    strength: DruckerPrager | None = None  # None: linear elastic
 
     def __check_init__(self):
         require(self.scheme in SCHEMES, "scheme", self.scheme, f"one of {SCHEMES}")
@@ -86,13 +90,16 @@ def mpm_model(grid: Grid, materials: LinearElastic, particles: Particles, *,
               courant: float = 0.3, dt: float | None = None,
               body_force: AbstractBodyForce | None = None,
               boundaries: tuple[AbstractBoundary, ...] = (), scheme: str = "musl",
-              mass_cutoff: float | None = None, checks: bool = True) -> MPM:
+              mass_cutoff: float | None = None, checks: bool = True,
+              strength: DruckerPrager | None = None) -> MPM:
     """Build an :class:`MPM` model for ``particles``, with ``dt`` from the CFL condition.
 
     Args:
         courant: Courant number ``C`` in ``dt = C dx / (c_p + max|v|)``, in (0, 1].
         dt: a time step [s] to use instead; refused if above the stable limit
             ``dx / (c_p + max|v|)``.
+        strength: a :class:`~jaxmpm.plasticity.DruckerPrager` table (one row per
+            material) for elastic-plastic materials; None for linear elasticity.
         mass_cutoff: nodal mass [kg] at or below which a node counts as empty
             (default ``1e-9`` of the smallest particle mass).
     """
@@ -112,13 +119,16 @@ def mpm_model(grid: Grid, materials: LinearElastic, particles: Particles, *,
     elif not (0 < dt <= limit):
         raise ConfigError(f"dt = {dt!r} s is invalid: must be in (0, {limit:.6g}] s, the CFL limit "
                           f"dx / (c_p + max|v|) for dx = {grid.dx:g} m")
+    if strength is not None:
+        require(strength.count == materials.count, "strength table rows", strength.count,
+                f"the number of materials ({materials.count})")
     if mass_cutoff is None:
         mass_cutoff = MASS_CUTOFF_FRACTION * float(jnp.min(particles.mass))
     if body_force is None:
         body_force = UniformBodyForce(jnp.zeros(grid.dim, particles.x.dtype))
     return MPM(grid=grid, materials=materials, body_force=body_force,
                boundaries=tuple(boundaries), dt=float(dt), mass_cutoff=float(mass_cutoff),
-               scheme=scheme, checks=checks)
+               scheme=scheme, checks=checks, strength=strength)
 
 
 def _constrain(model: MPM, nodes, p):
@@ -148,6 +158,8 @@ def _update_stress(model: MPM, p: Particles, s, v_nodes) -> Particles:
     L = jnp.einsum("pka,pkb->pab", g2p(s, v_nodes), s.dN)  # velocity gradient
     de = (0.5 * model.dt) * (L + jnp.swapaxes(L, -1, -2))
     stress = p.stress + model.materials.stress_increment(p.material, strain_to_voigt(de))
+    if model.strength is not None:
+        stress = model.strength(p.material, stress)
     volume = p.volume * (1.0 + jnp.trace(de, axis1=-2, axis2=-1))
     return eqx.tree_at(lambda q: (q.stress, q.volume), p, (stress, volume))
 

@@ -2,9 +2,7 @@
 
 What is asserted is what the model guarantees: budgets close, hand-offs conserve mass and
 momentum, runs repeat, simulate vmaps and differentiates, the CLI run resumes to the same
-result.  (Obliquity: see README.md, "Grazing impact": the linear-elastic model does not
-reproduce the circular-versus-elongated trend at these resolutions, so it is reported, not
-asserted.)
+result, and the obliquity trend of oblique-impact experiments holds.
 """
 
 import dataclasses
@@ -105,6 +103,24 @@ def test_captured_debris_left_the_grid_above_the_surface(outcome):
     # and nothing that never left the grid is reported as captured or escaped
     on = np.asarray(outcome.final.phase) == gz.ON_GRID
     assert np.all(np.asarray(e.klass)[on] == -1)
+
+
+def test_obliquity_trend():
+    """Gault & Wedekind (1978): a vertical impact leaves a near-circular crater, a 10 deg
+    one an elongated crater.  Elongation is the depth-weighted sqrt(var_along /
+    var_across) of the trench map; the crater spans 3-5 bins of 60 km at this resolution,
+    so the ratio of a round crater is known to about +-20% (measured: 0.93 at 90 deg, 2.29
+    at 10 deg, 1.95 at 30 deg).  With strength (Drucker-Prager); the linear-elastic model
+    alone rings instead of excavating and fails this check (README, "Grazing impact").
+    The crater volume follows the vertical velocity component: larger at 90 deg."""
+    angles = np.radians([10.0, 90.0])
+    base = CFG.nominal()
+    ps = jax.vmap(lambda a: eqx.tree_at(lambda q: q.angle, base, a))(jnp.asarray(angles))
+    tr = jax.jit(jax.vmap(lambda p: gz.simulate(p, CFG).trench))(ps)
+    el = np.asarray(jax.vmap(gz.elongation)(tr.depth, tr.s_centres, tr.w_centres))
+    assert abs(el[1] - 1.0) < 0.2, el
+    assert el[0] > 1.6 and el[0] > 1.5 * el[1], el
+    assert float(tr.volume[1]) > 1.5 * float(tr.volume[0])
 
 
 def test_vmap_equals_loop():
