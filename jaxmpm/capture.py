@@ -47,12 +47,26 @@ def capture_weight(r, v, mu=SI["mars_gm"], criteria: Criteria = Criteria(), widt
 
     ``w = s((q - q_min) / (width q_min)) * s((u - 1/Q) / (width / Q))``, with periapsis ``q``,
     ``q_min`` = surface + margin, ``u = (1 - e) / p`` the reciprocal apoapsis (finite for every
-    conic, <= 0 when unbound) and ``Q`` the largest apoapsis.  Finite gradients everywhere.
+    conic, <= 0 when unbound) and ``Q`` the largest apoapsis.
+
+    Written without norms of the angular momentum or divisions by it, so that the
+    gradients are finite everywhere, radial and resting states (h = 0) included:
+    ``q = h^2 / (mu (1 + e))`` and ``u = (-2 E / mu) / (1 + e)`` (``E`` the specific energy),
+    with ``e = sqrt(|e_vec|^2 + 1e-24)``.
     """
-    el = orbits.elements(r, v, mu)
+    r, v = jnp.asarray(r), jnp.asarray(v)
+    rn = jnp.sqrt(jnp.sum(r * r, -1))
+    v2 = jnp.sum(v * v, -1)
+    rv = jnp.sum(r * v, -1)
+    h = jnp.cross(r, v)
+    h2 = jnp.sum(h * h, -1)
+    energy = 0.5 * v2 - mu / rn
+    e_vec = ((v2 - mu / rn)[..., None] * r - rv[..., None] * v) / mu
+    e = jnp.sqrt(jnp.sum(e_vec * e_vec, -1) + 1e-24)
+    q = h2 / (mu * (1 + e))
+    u = (-2 * energy / mu) / (1 + e)
     qmin, Q = criteria.surface_radius + criteria.margin, criteria.max_apoapsis
-    u = (1 - el.e) / el.a_eq
-    return jax.nn.sigmoid((el.periapsis - qmin) / (width * qmin)) * jax.nn.sigmoid(
+    return jax.nn.sigmoid((q - qmin) / (width * qmin)) * jax.nn.sigmoid(
         (u - 1 / Q) * Q / width)
 
 

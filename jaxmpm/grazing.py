@@ -457,6 +457,7 @@ class Trench(NamedTuple):
     volume: Array  # excavated volume [m^3]
     ice_exposed_area: Array  # [m^2]
     soft_volume: Array  # smooth excavated volume (soft maximum per column) [m^3]
+    smooth_depth: Array  # (ns, nw) depth map smooth in the particle positions [m]
 
 
 def trench_bins(cfg: GrazingConfig):
@@ -497,11 +498,13 @@ def _surface(cfg, c: Coupled, n_patch: int):
 
 
 @functools.lru_cache(maxsize=8)
-def control_surface(cfg: GrazingConfig) -> np.ndarray:
-    """The surface at the end of the MPM phase *without* an impactor (a control run of the
-    same patch, grid and steps).  A slab a cell or two thick settles elastically under its
-    own weight by a fraction of a cell at seed resolution; measuring the trench against the
-    control removes that numerical settling from the excavation depth.
+def control_state(cfg: GrazingConfig) -> dict[str, np.ndarray]:
+    """Patch positions ("x"), phases and surfaces (hard "surface" and "smooth_surface" per
+    trench bin) at the end of the MPM phase *without* an impactor (a
+    control run of the same patch, grid and steps).  A slab a cell or two thick settles
+    elastically under its own weight by a fraction of a cell at seed resolution; measuring
+    the trench against the control removes that numerical settling from the excavation
+    depth.
 
     It depends on the configuration only, is computed once and cached.  It runs in a worker
     thread because ``simulate`` may call it while being traced (JAX's trace is per thread).
@@ -516,10 +519,77 @@ def control_surface(cfg: GrazingConfig) -> np.ndarray:
         model = model_for(cfg)
         final = jax.jit(lambda c: jax.lax.fori_loop(0, n_steps(cfg),
                                                     lambda i, c: coupled_step(model, c), c))(c)
-        return np.asarray(_surface(cfg, final, n_patch)[0])
+        return {"x": np.asarray(final.state.particles.x[:n_patch]),
+                "phase": np.asarray(final.phase[:n_patch]),
+                "surface": np.asarray(_surface(cfg, final, n_patch)[0]),
+                "smooth_surface": np.asarray(smooth_surface(cfg, final.state.particles.x,
+                                                            final.phase, n_patch))}
 
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         return pool.submit(run).result()
+
+
+@functools.lru_cache(maxsize=8)
+def control_surface(cfg: GrazingConfig) -> np.ndarray:
+    """Top altitude per trench bin of the control run (see :func:`control_state`)."""
+    return control_state(cfg)["surface"]
+
+
+def _bspline(t):
+    """Quadratic B-spline of ``t`` in bin units (support (-1.5, 1.5), partition of unity)."""
+    a = jnp.abs(t)
+    return jnp.where(a < 0.5, 0.75 - a * a, jnp.where(a < 1.5, 0.5 * (1.5 - a) ** 2, 0.0))
+
+
+def smooth_surface(cfg: GrazingConfig, x, phase, n_patch: int):
+    """A surface altitude per trench bin that is a smooth function of the particle
+    positions (for losses and gradients; :func:`trench`'s map is piecewise constant in
+    them, as particles change bins).
+
+    Each patch particle on the grid and near the ground (weight 1 below one spacing of
+    altitude, 0 above three, smooth between) spreads over the 3 x 3 bins about it with
+    quadratic B-spline weights ``K``; a bin's top is the weighted log-sum-exp
+    ``T log(sum_p K_p exp(alt_p / T) + exp(-thickness / T))`` at temperature ``T`` = half
+    the trench threshold (the last term: an empty bin is dug to the bottom of the patch).
+    """
+    R = SI["mars_radius"]
+    s_edges, w_edges = trench_bins(cfg)
+    ns, nw = len(s_edges) - 1, len(w_edges) - 1
+    b = float(s_edges[1] - s_edges[0])
+    xp = x[:n_patch].astype(jnp.float64) if jax.config.jax_enable_x64 else x[:n_patch]
+    r = xp + jnp.asarray([0.0, 0.0, R], xp.dtype)
+    rn = jnp.linalg.norm(r, axis=-1)
+    alt = rn - R
+    s = R * jnp.arctan2(r[:, 0], r[:, 2])
+    w = R * jnp.arcsin(jnp.clip(r[:, 1] / rn, -1, 1))
+    ts, tw = (s - s_edges[0]) / b - 0.5, (w - w_edges[0]) / b - 0.5  # in bin-centre units
+    i0 = jax.lax.stop_gradient(jnp.floor(ts + 0.5)).astype(jnp.int32)
+    j0 = jax.lax.stop_gradient(jnp.floor(tw + 0.5)).astype(jnp.int32)
+    sp = cfg.spacing
+    u = jnp.clip((3 * sp - alt) / (2 * sp), 0.0, 1.0)
+    near = jnp.where(phase[:n_patch] == ON_GRID, u * u * (3 - 2 * u), 0.0)
+    T = 0.5 * (cfg.trench_threshold or 0.5 * patch(cfg).top_sub)
+    ref = jax.lax.stop_gradient(jnp.max(jnp.where(near > 0, alt, -cfg.thickness)))
+    e = near * jnp.exp((alt - ref) / T)
+    acc = jnp.zeros(ns * nw + 1, xp.dtype)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            i, j = i0 + di, j0 + dj
+            k = _bspline(ts - i.astype(ts.dtype)) * _bspline(tw - j.astype(tw.dtype))
+            ok = (i >= 0) & (i < ns) & (j >= 0) & (j < nw)
+            acc = acc.at[jnp.where(ok, i * nw + j, ns * nw)].add(jnp.where(ok, k * e, 0.0))
+    floor = jnp.exp((-cfg.thickness - ref) / T)
+    return (ref + T * jnp.log(acc[:-1] + floor)).reshape(ns, nw)
+
+
+def smooth_depth(cfg: GrazingConfig, c: Coupled, n_patch: int):
+    """Excavation depth per trench bin, smooth in the particle positions: the control's
+    smooth surface minus this state's, through a softplus at temperature ``T`` (see
+    :func:`smooth_surface`; zero-biased on untouched ground, where both agree)."""
+    T = 0.5 * (cfg.trench_threshold or 0.5 * patch(cfg).top_sub)
+    top = smooth_surface(cfg, c.state.particles.x, c.phase, n_patch)
+    top0 = jnp.asarray(control_state(cfg)["smooth_surface"], top.dtype)
+    return T * jax.nn.softplus((top0 - top) / T) - T * np.log(2.0)
 
 
 def trench(cfg: GrazingConfig, c: Coupled, n_patch: int) -> Trench:
@@ -563,7 +633,7 @@ def trench(cfg: GrazingConfig, c: Coupled, n_patch: int) -> Trench:
                   w_centres=jnp.asarray(0.5 * (w_edges[1:] + w_edges[:-1])), width=width,
                   length=length, max_depth=jnp.max(depth), volume=jnp.sum(depth) * area,
                   ice_exposed_area=jnp.sum(dug & (top_mat == ice)).astype(depth.dtype) * area,
-                  soft_volume=soft)
+                  soft_volume=soft, smooth_depth=smooth_depth(cfg, c, n_patch))
 
 
 class Ejecta(NamedTuple):

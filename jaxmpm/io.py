@@ -275,7 +275,7 @@ class GrazingWriter(_Writer):
         t = out.create_group("trench")
         units = {"depth": "m", "top_material": "1", "s_centres": "m", "w_centres": "m",
                  "width": "m", "length": "m", "max_depth": "m", "volume": "m^3",
-                 "ice_exposed_area": "m^2", "soft_volume": "m^3"}
+                 "ice_exposed_area": "m^2", "soft_volume": "m^3", "smooth_depth": "m"}
         for k, unit in units.items():
             self._data(t, k, np.asarray(getattr(trench, k)), unit)
         e = out.create_group("ejecta")

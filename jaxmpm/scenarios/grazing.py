@@ -8,7 +8,7 @@ from typing import Any, NamedTuple
 
 from ..constants import SI
 from ..errors import ConfigError
-from ..grazing import GrazingConfig, ImpactParams, impact_params
+from ..grazing import STRENGTH_MODELS, GrazingConfig, ImpactParams, impact_params
 from .base import Parameter, Scenario, at_least, positive, register
 
 PHOBOS_RADIUS = 11.08e3
@@ -57,7 +57,7 @@ def _build(c) -> GrazingSetup:
         height=c["height"], latitude=math.radians(c["latitude"]),
         longitude=math.radians(c["longitude"]), zone_radius=c["zone_radius"],
         mpm_duration=c["mpm_duration"], courant=c["courant"], t_end=c["t_end"],
-        j2=c["j2"], margin_capture=c["capture_margin"], dtype=c["dtype"],
+        j2=c["j2"], strength=c["strength"], margin_capture=c["capture_margin"], dtype=c["dtype"],
         nominal_angle=math.radians(c["angle"]), nominal_speed=c["speed"],
         nominal_mass=mass, nominal_density=density)
     params = impact_params(math.radians(c["angle"]), c["speed"], mass, density,
@@ -104,6 +104,8 @@ GRAZING = register(Scenario(
         Parameter("j2", True, "-", "Mars's J2 in the free flight"),
         Parameter("capture_margin", 0.0, "m", "periapsis margin above the surface", ">= 0",
                   lambda v: v >= 0),
+        Parameter("strength", "drucker-prager", "-", "strength model of all materials "
+                  "(elastic: linear elasticity only, as the seed)", choices=STRENGTH_MODELS),
         Parameter("dtype", "float32", "-", "precision of the MPM phase",
                   choices=("float32", "float64")),
         at_least("frames", 12, 1, "-", "particle snapshots of the MPM phase"),

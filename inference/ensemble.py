@@ -1,0 +1,185 @@
+"""Ensembles: ``vmap`` of ``simulate`` over a batch of parameters, sharded across devices.
+
+The batch axis is laid out over every local device with ``jax.sharding`` (a 1-D mesh
+named ``"batch"``; the batch is padded to a multiple of the device count by repeating its
+last member, and the padding dropped from the results); one jit compiles the vmapped
+simulation and XLA runs each device's slice there.  On one device this is a plain
+``jit(vmap(...))``.  To use several CPU cores as devices, set
+``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (or ``jax_num_cpu_devices``) before
+JAX starts.  Multi-host: ``python -m inference.multihost`` (``jax.distributed``).
+
+Samplers: :func:`grid` (a Cartesian product), :func:`random` (uniform speed, log-uniform
+mass, angles from :func:`isotropic_angles`: for an isotropic flux of impactors onto a
+plane the impact angle from the horizontal has ``P(theta < theta0) = sin^2 theta0``
+(Shoemaker 1962), so ``theta = arcsin(sqrt(U))``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
+
+from jaxmpm import grazing as gz
+from jaxmpm.capture import CAPTURED
+from jaxmpm.errors import ConfigError
+
+from .fit import as_vector, with_values
+
+SCHEMA = 1
+
+
+def isotropic_angles(key, n: int, dtype=jnp.float64):
+    """``n`` impact angles [rad] of an isotropic flux: ``P(theta < theta0) = sin^2 theta0``."""
+    return jnp.arcsin(jnp.sqrt(jax.random.uniform(key, (n,), dtype)))
+
+
+def grid(angles, speeds, masses) -> np.ndarray:
+    """Cartesian product of angles [rad], speeds [m/s], masses [kg]: ``(n, 3)``."""
+    a, v, m = np.meshgrid(np.asarray(angles, float), np.asarray(speeds, float),
+                          np.asarray(masses, float), indexing="ij")
+    return np.stack([a.ravel(), v.ravel(), m.ravel()], -1)
+
+
+def random(key, n: int, speed=(6e3, 15e3), mass=(1e17, 1e19)) -> np.ndarray:
+    """``n`` samples: isotropic angles, uniform speed [m/s], log-uniform mass [kg]."""
+    ka, kv, km = jax.random.split(key, 3)
+    a = np.asarray(isotropic_angles(ka, n))
+    v = np.asarray(jax.random.uniform(kv, (n,), jnp.float64, *speed))
+    m = np.exp(np.asarray(jax.random.uniform(km, (n,), jnp.float64, *np.log(mass))))
+    return np.stack([np.maximum(a, 1e-3), v, m], -1)
+
+
+class Summary(NamedTuple):
+    """Scalars of one outcome (what an ensemble keeps per member)."""
+
+    trench_length: jax.Array
+    trench_max_width: jax.Array
+    trench_max_depth: jax.Array
+    trench_volume: jax.Array
+    captured_mass: jax.Array
+    soft_captured_mass: jax.Array
+    escaped_mass: jax.Array
+    reimpacted_mass: jax.Array
+    captured_count: jax.Array
+
+
+UNITS = {"trench_length": "m", "trench_max_width": "m", "trench_max_depth": "m",
+         "trench_volume": "m^3", "captured_mass": "kg", "soft_captured_mass": "kg",
+         "escaped_mass": "kg", "reimpacted_mass": "kg", "captured_count": "1"}
+
+
+def summary(out) -> Summary:
+    t, e = out.trench, out.ejecta
+    return Summary(t.length, jnp.max(t.width), t.max_depth, t.volume, e.captured_mass,
+                   e.soft_captured_mass, e.escaped_mass, e.reimpacted_mass,
+                   jnp.sum(e.klass == CAPTURED))
+
+
+def sharded_map(fn, xs: np.ndarray, devices=None):
+    """``jit(vmap(fn))(xs)`` with the leading axis of ``xs`` sharded over ``devices``
+    (default: all local devices).  Returns host arrays, padding dropped."""
+    devices = list(devices or jax.local_devices())
+    xs = np.asarray(xs)
+    n, k = xs.shape[0], len(devices)
+    if n == 0:
+        raise ConfigError("batch = [] is invalid: give at least one parameter set")
+    pad = (-n) % k
+    xp = np.concatenate([xs, np.repeat(xs[-1:], pad, 0)]) if pad else xs
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
+    sh = NamedSharding(mesh, PartitionSpec("batch"))
+    f = jax.jit(jax.vmap(fn), in_shardings=sh, out_shardings=sh)
+    out = f(jax.device_put(jnp.asarray(xp), sh))
+    return jax.tree.map(lambda a: np.asarray(a)[:n], out)
+
+
+def ensemble(xs, cfg: gz.GrazingConfig, base: gz.ImpactParams | None = None, *,
+             devices=None, out: str | None = None) -> Summary:
+    """:class:`Summary` of ``simulate`` for each row (angle [rad], speed [m/s], mass [kg])
+    of ``xs``, sharded across ``devices``; written to ``out`` (HDF5) if given."""
+    xs = np.atleast_2d(np.asarray(xs, float))
+    if xs.shape[-1] != 3:
+        raise ConfigError(f"batch shape = {xs.shape} is invalid: must be (n, 3) rows of "
+                          "angle [rad], speed [m/s], mass [kg]")
+    bad = ~((xs[:, 0] > 0) & (xs[:, 0] <= math.pi / 2) & (xs[:, 1] > 0) & (xs[:, 2] > 0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ConfigError(f"batch row {i} = {xs[i].tolist()} is invalid: angle must be in "
+                          "(0, pi/2] rad, speed > 0 m/s, mass > 0 kg")
+    base = base if base is not None else cfg.nominal()
+    res = sharded_map(lambda x: summary(gz.simulate(with_values(base, x), cfg)), xs, devices)
+    if out:
+        write(out, xs, res, cfg)
+    return res
+
+
+def write(path, xs, res: Summary, cfg):
+    with h5py.File(path, "w") as f:
+        f.attrs.update(schema_version=SCHEMA, kind="ensemble")
+        f.attrs["config"] = repr(dataclasses.asdict(cfg))
+        d = f.create_dataset("params", data=xs)
+        d.attrs["columns"] = ["angle", "speed", "mass"]
+        d.attrs["unit"] = "rad, m/s, kg"
+        for name, value in res._asdict().items():
+            f.create_dataset(f"summary/{name}", data=np.asarray(value)).attrs["unit"] = UNITS[name]
+
+
+def read(path) -> tuple[np.ndarray, Summary]:
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("kind") != "ensemble":
+            raise ConfigError(f"{path} is not an ensemble file (kind = {f.attrs.get('kind')!r})")
+        return f["params"][...], Summary(**{k: f[f"summary/{k}"][...] for k in Summary._fields})
+
+
+def plot(xs, res: Summary, out_dir) -> list[str]:
+    """Trench length and width against angle and speed; captured mass against speed and
+    mass.  Returns the files written."""
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    a, v, m = np.degrees(xs[:, 0]), xs[:, 1] / 1e3, xs[:, 2]
+    files = []
+    fig, axs = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
+    for ax, y, lab in ((axs[0, 0], res.trench_length / 1e3, "trench length [km]"),
+                       (axs[1, 0], res.trench_max_width / 1e3, "max trench width [km]")):
+        sc = ax.scatter(a, y, c=v, cmap="viridis")
+        ax.set(xlabel="impact angle [deg]", ylabel=lab)
+        fig.colorbar(sc, ax=ax, label="speed [km/s]")
+    for ax, y, lab in ((axs[0, 1], res.trench_length / 1e3, "trench length [km]"),
+                       (axs[1, 1], res.trench_max_width / 1e3, "max trench width [km]")):
+        sc = ax.scatter(v, y, c=a, cmap="plasma")
+        ax.set(xlabel="speed [km/s]", ylabel=lab)
+        fig.colorbar(sc, ax=ax, label="angle [deg]")
+    fig.suptitle(f"trench against angle and speed ({len(a)} runs)")
+    files.append(os.path.join(out_dir, "ensemble_trench.png"))
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    cap = np.maximum(res.soft_captured_mass, 1e-30)
+    for ax, x, lab, c, clab in ((axs[0], v, "speed [km/s]", np.log10(m), "log10 mass [kg]"),
+                                (axs[1], m, "impactor mass [kg]", v, "speed [km/s]")):
+        sc = ax.scatter(x, cap, c=c, cmap="viridis")
+        ax.set(xlabel=lab, ylabel="soft captured mass [kg]", yscale="log")
+        if x is m:
+            ax.set_xscale("log")
+        fig.colorbar(sc, ax=ax, label=clab)
+    fig.suptitle("captured debris (smooth capture weight x mass)")
+    files.append(os.path.join(out_dir, "ensemble_capture.png"))
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    return files
+
+
+__all__ = ["ensemble", "sharded_map", "grid", "random", "isotropic_angles", "Summary",
+           "summary", "write", "read", "plot", "as_vector"]

@@ -1,0 +1,343 @@
+"""Fit impact angle, speed and mass to a target with optax.
+
+Bounded parameters are searched through smooth transforms of unbounded ``u``:
+
+* angle ``= (pi / 2) sigmoid(u)`` in (0, 90 deg];
+* speed ``= v_esc + s0 softplus(u)`` above Mars's escape speed (``s0 = 1 km/s``);
+* mass ``= m0 exp(u)`` positive (``m0`` the configuration's nominal mass).
+
+Gradients: forward mode by default (``jax.jacfwd`` over the 3 parameters: memory does not
+grow with the number of steps); ``mode="reverse"`` uses ``jax.grad`` with the
+configuration's checkpointing (for many parameters).  Either way the objective is wrapped
+in a ``jax.custom_vjp`` whose backward pass returns the gradient computed in the chosen
+mode, so optax's line searches (which call ``jax.value_and_grad``) work with both.
+
+Optimisers: Adam with gradient clipping, guarded by ``optax.apply_if_finite`` (a step
+with a non-finite loss or gradient is skipped, the run stops after a few in a row), or
+L-BFGS (``optax.lbfgs`` with a backtracking Armijo line search).  Several starts; every iteration's
+parameters, loss and gradient go to HDF5 as they are computed (``out=``), so that an
+interrupted fit keeps every finished iteration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import NamedTuple
+
+import equinox as eqx
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxmpm import grazing as gz
+from jaxmpm.constants import SI
+from jaxmpm.errors import ConfigError
+
+from .losses import Weights, outcome_residuals
+from .targets import Target
+
+NAMES = ("angle", "speed", "mass")
+UNITS = ("rad", "m/s", "kg")
+SPEED_SCALE = 1e3
+OPTIMIZERS = ("adam", "lbfgs")
+MODES = ("forward", "reverse")
+SCHEMA = 1
+
+
+class Transform(NamedTuple):
+    """Unbounded ``u`` <-> physical (angle [rad], speed [m/s], mass [kg])."""
+
+    mass_scale: float
+    v_min: float = SI["mars_escape_speed"]
+
+    def physical(self, u):
+        u = jnp.asarray(u)
+        return jnp.stack([0.5 * jnp.pi * jax.nn.sigmoid(u[0]),
+                          self.v_min + SPEED_SCALE * jax.nn.softplus(u[1]),
+                          self.mass_scale * jnp.exp(u[2])])
+
+    def unbounded(self, x) -> np.ndarray:
+        a, v, m = (float(t) for t in x)
+        if not 0 < a <= math.pi / 2:
+            raise ConfigError(f"angle = {math.degrees(a)!r} deg is invalid: must be in (0, 90]")
+        if not v > self.v_min:
+            raise ConfigError(f"speed = {v!r} m/s is invalid: must be above the escape speed "
+                              f"{self.v_min:.1f} m/s")
+        if not m > 0:
+            raise ConfigError(f"mass = {m!r} kg is invalid: must be > 0")
+        a = min(a, 0.5 * math.pi * (1 - 1e-6))  # 90 deg itself is the sigmoid's limit
+        p = a / (0.5 * math.pi)
+        y = (v - self.v_min) / SPEED_SCALE
+        return np.asarray([math.log(p / (1 - p)), y + math.log(-math.expm1(-y)),
+                           math.log(m / self.mass_scale)])
+
+
+def with_values(base: gz.ImpactParams, x) -> gz.ImpactParams:
+    """``base`` with angle, speed and mass replaced by ``x``."""
+    x = jnp.asarray(x)
+    return eqx.tree_at(lambda q: (q.angle, q.speed, q.mass), base,
+                       (x[0].astype(base.angle.dtype), x[1].astype(base.speed.dtype),
+                        x[2].astype(base.mass.dtype)))
+
+
+def as_vector(p: gz.ImpactParams) -> np.ndarray:
+    return np.asarray([float(p.angle), float(p.speed), float(p.mass)])
+
+
+def residual_fn(target: Target, cfg: gz.GrazingConfig, base: gz.ImpactParams,
+                weights: Weights = Weights(), forward_mode: bool = True):
+    """``x -> residuals`` of ``simulate`` at physical parameters ``x`` (angle, speed, mass)."""
+    def f(x):
+        out = gz.simulate(with_values(base, x), cfg, forward_mode=forward_mode)
+        return outcome_residuals(out, cfg, target, weights)
+
+    return f
+
+
+def objective(target, cfg, base, transform: Transform, weights: Weights = Weights(),
+              mode: str = "forward", free=(True, True, True)):
+    """``u -> loss`` with a ``custom_vjp`` that returns the gradient computed in ``mode``
+    (see the module doc); jit it once.  ``free`` masks the parameters that are fitted: the
+    others get a zero gradient, so that neither Adam nor L-BFGS moves them."""
+    if mode not in MODES:
+        raise ConfigError(f"mode = {mode!r} is invalid: must be one of {MODES}")
+    res = residual_fn(target, cfg, base, weights, forward_mode=(mode == "forward"))
+    mask = jnp.asarray(free, bool)
+
+    def value(u):
+        r = res(transform.physical(jnp.where(mask, u, jax.lax.stop_gradient(u))))
+        return jnp.sum(r * r)
+
+    def value_and_grad(u):
+        if mode == "forward":
+            g, v = jax.jacfwd(lambda u: (value(u), value(u)), has_aux=True)(u)
+            return v, g
+        return jax.value_and_grad(value)(u)
+
+    @jax.custom_vjp
+    def f(u):
+        return value(u)
+
+    def fwd(u):
+        v, g = value_and_grad(u)
+        return v, g
+
+    def bwd(g, ct):
+        return (ct * g,)
+
+    f.defvjp(fwd, bwd)
+    return f
+
+
+class FitResult(NamedTuple):
+    params: gz.ImpactParams  # best over the starts
+    loss: float
+    history: list[dict]  # one per start: "x" (iters, 3), "loss", "grad" (w.r.t. x)
+    best_start: int
+
+
+def _optimizer(name, learning_rate, clip, steps):
+    if name == "adam":
+        # cosine decay to 5%: the loss is piecewise smooth (particles change trench bins),
+        # and a constant step keeps Adam circling the minimum
+        lr = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.05)
+        return optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(clip),
+                                                 optax.adam(lr)),
+                                     max_consecutive_errors=5)
+    # a backtracking (Armijo) line search: it evaluates the loss only, so the update
+    # compiles the plain simulation, not its derivative (the zoom search of optax's default
+    # traces value-and-gradient twice: minutes of compilation)
+    return optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(
+        max_backtracking_steps=12, store_grad=False))
+
+
+class _Writer:
+    """The fit's HDF5 file, appended to every iteration (flushed: nothing lost)."""
+
+    def __init__(self, path, target, cfg, info):
+        self.f = h5py.File(path, "w")
+        self.f.attrs.update(schema_version=SCHEMA, kind="fit", target=target.name, **info)
+        self.f.attrs["config"] = repr(dataclasses.asdict(cfg))
+        self.f.attrs["parameter_names"] = list(NAMES)
+        self.f.attrs["parameter_units"] = list(UNITS)
+        if target.trench is not None:
+            g = self.f.create_group("target/trench")
+            for k in ("s", "width", "depth"):
+                g.create_dataset(k, data=np.asarray(getattr(target.trench, k))).attrs["unit"] = "m"
+        if target.orbits is not None:
+            g = self.f.create_group("target/orbits")
+            g.attrs["elements"] = target.orbits.elements
+            g.attrs["mass"] = target.orbits.mass
+            g.create_dataset("names", data=[m.name for m in target.orbits.moons])
+            g.create_dataset("a", data=[m.a for m in target.orbits.moons]).attrs["unit"] = "m"
+            g.create_dataset("e", data=[m.e for m in target.orbits.moons])
+            g.create_dataset("i", data=[m.i for m in target.orbits.moons]).attrs["unit"] = "rad"
+
+    def start(self, k):
+        g = self.f.create_group(f"starts/{k}")
+        for name, shape in (("x", (3,)), ("grad", (3,)), ("loss", ()), ("u", (3,)),
+                            ("time", ())):
+            d = g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype="f8")
+            d.attrs["unit"] = {"x": "rad, m/s, kg", "grad": "loss per (rad, m/s, kg)",
+                               "loss": "1", "u": "1", "time": "s"}[name]
+        self.g = g
+
+    def append(self, **row):
+        for k, v in row.items():
+            d = self.g[k]
+            d.resize(d.shape[0] + 1, axis=0)
+            d[-1] = v
+        self.f.flush()
+
+    def close(self, result: FitResult | None = None, extra: dict | None = None):
+        if result is not None:
+            g = self.f.create_group("best")
+            g.attrs["start"] = result.best_start
+            g.attrs["loss"] = result.loss
+            g.create_dataset("x", data=as_vector(result.params))
+        for k, v in (extra or {}).items():
+            self.f[k] = v
+        self.f.close()
+
+
+def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0) -> list[np.ndarray]:
+    """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (relative ``spread`` on the
+    speed above escape and the log mass, and on the angle), clipped to the bounds."""
+    rng = np.random.default_rng(seed)
+    out = [np.asarray(x0, float)]
+    for _ in range(n - 1):
+        a, v, m = out[0]
+        a = float(np.clip(a * (1 + spread * rng.normal()), 1e-3, math.pi / 2))
+        vmin = SI["mars_escape_speed"]
+        v = vmin + (v - vmin) * float(np.exp(spread * rng.normal()))
+        m = m * float(np.exp(spread * 3 * rng.normal()))
+        out.append(np.asarray([a, v, m]))
+    return out
+
+
+def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams | None = None,
+        steps: int = 30, optimizer: str = "adam", learning_rate: float = 0.1,
+        clip: float = 1.0, mode: str = "forward", weights: Weights = Weights(),
+        tol: float = 0.0, free=NAMES, out: str | None = None,
+        progress: bool = True) -> FitResult:
+    """Fit angle, speed and mass to ``target``.
+
+    Args:
+        starts: physical starting points (angle [rad], speed [m/s], mass [kg]), a list of
+            3-vectors or ImpactParams (see :func:`perturbed_starts`).
+        base: the other impact parameters (density, azimuth); default the config's nominal.
+        steps: iterations per start; ``tol`` stops a start early when the loss falls below.
+        optimizer: "adam" (``learning_rate`` in the unbounded coordinates, global-norm
+            ``clip``) or "lbfgs".
+        mode: "forward" (jacfwd) or "reverse" (grad with the config's checkpointing).
+        free: the parameters fitted (a subset of ``("angle", "speed", "mass")``); the
+            others keep each start's values.
+        out: HDF5 path written as the fit goes (see the README, "Fit files").
+    """
+    if optimizer not in OPTIMIZERS:
+        raise ConfigError(f"optimizer = {optimizer!r} is invalid: must be one of {OPTIMIZERS}")
+    if not (isinstance(steps, int) and steps >= 1):
+        raise ConfigError(f"steps = {steps!r} is invalid: must be an integer >= 1")
+    if not learning_rate > 0:
+        raise ConfigError(f"learning_rate = {learning_rate!r} is invalid: must be > 0")
+    if not clip > 0:
+        raise ConfigError(f"clip = {clip!r} is invalid: must be > 0")
+    if target.trench is not None and target.trench.extent() > cfg.length:
+        raise ConfigError(
+            f"target {target.trench.name}: length {target.trench.extent() / 1e3:.0f} km does "
+            f"not fit the patch (length = {cfg.length / 1e3:.0f} km): raise length, or scale "
+            "the target (inference.scaled)")
+    starts = [as_vector(s) if isinstance(s, gz.ImpactParams) else np.asarray(s, float)
+              for s in (starts if isinstance(starts, list | tuple) and not np.isscalar(
+                  starts[0]) else [starts])]
+    free = tuple(free)
+    if not free or any(n not in NAMES for n in free):
+        raise ConfigError(f"free = {free!r} is invalid: must be a non-empty subset of {NAMES}")
+    mask = tuple(n in free for n in NAMES)
+    base = base if base is not None else cfg.nominal()
+    tf = Transform(mass_scale=float(cfg.nominal_mass))
+    us = [tf.unbounded(s) for s in starts]  # checks the bounds before compiling
+    f = objective(target, cfg, base, tf, weights, mode, mask)
+    vg, update = _compiled(f, opt := _optimizer(optimizer, learning_rate, clip, steps),
+                           optimizer)
+    phys_jac = jax.jit(jax.jacfwd(tf.physical))
+
+    writer = _Writer(out, target, cfg, {"optimizer": optimizer, "mode": mode,
+                                        "learning_rate": learning_rate, "clip": clip,
+                                        "steps": steps}) if out else None
+    history, best = [], (np.inf, None, -1)
+    try:
+        for k, u0 in enumerate(us):
+            if writer:
+                writer.start(k)
+            u = jnp.asarray(u0)
+            with jax.numpy_dtype_promotion("standard"):
+                state = opt.init(u)
+            rows = {"x": [], "loss": [], "grad": []}
+            bar = _progress(progress, steps, f"fit start {k + 1}/{len(us)}")
+            t0 = time.perf_counter()
+            for it in range(steps):
+                value, g = vg(u)
+                x = np.asarray(tf.physical(u))
+                # gradient w.r.t. the physical parameters: g_u = J^T g_x, J diagonal
+                gx = np.asarray(g) / np.diag(np.asarray(phys_jac(u)))
+                rows["x"].append(x)
+                rows["loss"].append(float(value))
+                rows["grad"].append(gx)
+                if writer:
+                    writer.append(x=x, grad=gx, loss=float(value), u=np.asarray(u),
+                                  time=time.perf_counter() - t0)
+                if np.isfinite(value) and value < best[0]:
+                    best = (float(value), x, k)
+                if bar is not None:
+                    bar.set_postfix(loss=f"{float(value):.4g}",
+                                    angle=f"{math.degrees(x[0]):.2f}",
+                                    speed=f"{x[1]:.0f}", mass=f"{x[2]:.3g}")
+                    bar.update()
+                if value <= tol:
+                    break
+                u, state = update(u, state, value, g)
+            if bar is not None:
+                bar.close()
+            history.append({k2: np.asarray(v) for k2, v in rows.items()})
+    except BaseException:
+        if writer:
+            writer.close()
+        raise
+    if best[1] is None:
+        raise FloatingPointError("every iteration of every start gave a non-finite loss")
+    result = FitResult(params=with_values(base, best[1]), loss=best[0], history=history,
+                       best_start=best[2])
+    if writer:
+        writer.close(result)
+    return result
+
+
+def _compiled(f, opt, optimizer):
+    """The jitted value-and-gradient and optimiser update of objective ``f``."""
+    vg = jax.jit(jax.value_and_grad(f))
+
+    @jax.jit
+    def update(u, state, value, grad):
+        # optax mixes int32 counters with floats: trace it under standard promotion even
+        # where a caller (the test suite) asks for strict
+        with jax.numpy_dtype_promotion("standard"):
+            if optimizer == "lbfgs":
+                upd, state = opt.update(grad, state, u, value=value, grad=grad, value_fn=f)
+            else:
+                upd, state = opt.update(grad, state, u)
+            return optax.apply_updates(u, upd), state
+
+    return vg, update
+
+
+def _progress(show, total, desc):
+    if not show:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, leave=False)

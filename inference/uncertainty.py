@@ -1,0 +1,128 @@
+"""How well a fit determines its parameters: Gauss-Newton / Laplace covariance, loss slices.
+
+At the optimum ``x*`` of ``loss = sum(r**2)`` with residuals ``r`` measured in units of
+their noise ``sigma`` (``r / sigma`` ~ N(0, 1)), the Laplace approximation of the
+posterior is Gaussian with covariance ``(J^T J)^-1``, ``J = d(r / sigma) / dx`` (the
+Gauss-Newton Hessian; exact for linear models).  The residuals of :mod:`inference.losses`
+are relative mismatches, so ``sigma`` is a relative noise level (default 5%).
+
+The covariance is computed in (angle [rad], speed [m/s], ln mass) - the mass spans orders
+of magnitude - with a pseudo-inverse, so that an unidentifiable direction shows as a huge
+variance instead of an error.  Correlations near +-1 flag degeneracies: a trench's size is
+set mostly by the impact energy, so mass and speed trade against each other.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxmpm import grazing as gz
+
+from .ensemble import sharded_map
+from .fit import NAMES, residual_fn, with_values
+from .losses import Weights, outcome_residuals
+from .targets import Target
+
+
+class Laplace(NamedTuple):
+    x: np.ndarray  # (3,) angle [rad], speed [m/s], mass [kg]
+    covariance: np.ndarray  # (3, 3) in (angle, speed, ln mass)
+    std: np.ndarray  # (3,) angle [rad], speed [m/s], mass [kg] (linearised)
+    correlation: np.ndarray  # (3, 3)
+    jacobian: np.ndarray  # (m, 3) of r / sigma w.r.t. (angle, speed, ln mass)
+    sigma: float
+
+    def table(self) -> str:
+        a, v, m = self.x
+        sa, sv, sm = self.std
+        lines = [f"angle  {math.degrees(a):10.3f} +- {math.degrees(sa):.3g} deg",
+                 f"speed  {v:10.1f} +- {sv:.3g} m/s",
+                 f"mass   {m:10.4g} +- {sm:.3g} kg ({sm / m:.2%})",
+                 "correlation (angle, speed, ln mass):"]
+        for name, row in zip(NAMES, self.correlation):
+            lines.append(f"  {name:6s}" + "".join(f"{c:+8.3f}" for c in row))
+        return "\n".join(lines)
+
+
+def gauss_newton(jac: np.ndarray, sigma: float = 1.0) -> np.ndarray:
+    """``sigma^2 pinv(J^T J)`` for residual Jacobian ``J`` (rows: residuals)."""
+    J = np.asarray(jac, float) / sigma
+    return np.linalg.pinv(J.T @ J, rcond=1e-12, hermitian=True)
+
+
+def laplace(target: Target, cfg: gz.GrazingConfig, x, *, base: gz.ImpactParams | None = None,
+            weights: Weights = Weights(), sigma: float = 0.05) -> Laplace:
+    """Laplace covariance at ``x`` = (angle [rad], speed [m/s], mass [kg]) (the optimum of a
+    fit) from the forward-mode Jacobian of the residuals."""
+    if not sigma > 0:
+        raise ValueError(f"sigma = {sigma!r} is invalid: must be > 0")
+    base = base if base is not None else cfg.nominal()
+    x = np.asarray(x, float)
+    res = residual_fn(target, cfg, base, weights, forward_mode=True)
+    # in (angle, speed, ln mass): x = (a, v, exp(l))
+    f = lambda y: res(jnp.stack([y[0], y[1], jnp.exp(y[2])]))  # noqa: E731
+    y = jnp.asarray([x[0], x[1], math.log(x[2])])
+    J = np.asarray(jax.jit(jax.jacfwd(f))(y)) / sigma
+    cov = gauss_newton(J)
+    d = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    corr = cov / np.where(np.outer(d, d) > 0, np.outer(d, d), 1.0)
+    std = np.asarray([d[0], d[1], x[2] * d[2]])
+    return Laplace(x=x, covariance=cov, std=std, correlation=corr, jacobian=J, sigma=sigma)
+
+
+class Slice(NamedTuple):
+    axes: tuple[int, int]  # which parameters vary (indices into NAMES)
+    values: tuple[np.ndarray, np.ndarray]  # their values on the grid
+    loss: np.ndarray  # (n0, n1)
+    x: np.ndarray  # the centre
+
+
+def landscape(target: Target, cfg: gz.GrazingConfig, x, *, axes=(1, 2), spans=(0.2, 0.5),
+              n: int = 5, base: gz.ImpactParams | None = None,
+              weights: Weights = Weights(), devices=None) -> Slice:
+    """The loss on an ``n x n`` grid about ``x`` in two parameters (relative ``spans``;
+    the angle span is relative too), run as one sharded ensemble."""
+    base = base if base is not None else cfg.nominal()
+    x = np.asarray(x, float)
+    vals = [x[k] * (1 + np.linspace(-s, s, n)) for k, s in zip(axes, spans)]
+    pts = np.repeat(x[None], n * n, 0)
+    g0, g1 = np.meshgrid(*vals, indexing="ij")
+    pts[:, axes[0]], pts[:, axes[1]] = g0.ravel(), g1.ravel()
+    pts[:, 0] = np.clip(pts[:, 0], 1e-3, math.pi / 2)
+
+    def f(p):
+        r = outcome_residuals(gz.simulate(with_values(base, p), cfg), cfg, target, weights)
+        return jnp.sum(r * r)
+
+    loss = sharded_map(f, pts, devices).reshape(n, n)
+    return Slice(tuple(axes), tuple(vals), loss, x)
+
+
+def plot_slice(sl: Slice, path: str, truth=None):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scale = {0: (math.degrees(1), "angle [deg]"), 1: (1e-3, "speed [km/s]"),
+             2: (1.0, "mass [kg]")}
+    (s0, l0), (s1, l1) = scale[sl.axes[0]], scale[sl.axes[1]]
+    fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    cs = ax.contourf(sl.values[0] * s0, sl.values[1] * s1, np.log10(sl.loss.T + 1e-30), 20,
+                     cmap="viridis")
+    fig.colorbar(cs, ax=ax, label="log10 loss")
+    ax.plot(sl.x[sl.axes[0]] * s0, sl.x[sl.axes[1]] * s1, "w*", ms=12, label="fit")
+    if truth is not None:
+        ax.plot(truth[sl.axes[0]] * s0, truth[sl.axes[1]] * s1, "r+", ms=12, label="truth")
+    ax.set(xlabel=l0, ylabel=l1, title="loss landscape slice")
+    if sl.axes[1] == 2:
+        ax.set_yscale("log")
+    ax.legend()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,317 @@
+"""Inference: targets, losses, gradients, fitting with uncertainty, ensembles.
+
+Runs on the reduced grazing configuration of test_grazing (400 patch particles), float64.
+"""
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import inference as inf
+from inference.fit import Transform, _optimizer
+from jaxmpm import ConfigError, orbits
+from jaxmpm.capture import capture_weight
+from jaxmpm import grazing as gz
+from jaxmpm.constants import SI
+from test_grazing import CFG
+
+TRUTH = np.array([math.radians(10.0), 10e3, CFG.nominal_mass])
+SHORT = dataclasses.replace(CFG, mpm_duration=15.0)  # gradient checks
+
+
+def simulate(x, cfg=CFG):
+    return gz.simulate(inf.with_values(cfg.nominal(), x), cfg)
+
+
+@pytest.fixture(scope="module")
+def truth_outcome():
+    return jax.jit(simulate)(TRUTH)
+
+
+@pytest.fixture(scope="module")
+def synthetic(truth_outcome):
+    prof = inf.profiles(truth_outcome.trench, CFG)
+    return inf.Target(trench=inf.from_profiles(prof), name="synthetic")
+
+
+# ---------------------------------------------------------------------------- targets
+def test_valles_target_narrow_ends_wide_middle():
+    t = inf.valles_marineris()
+    assert t.length == 4.0e6 and t.extent() == 4.0e6
+    mid = t.width[(t.s > 0.35 * t.length) & (t.s < 0.65 * t.length)]
+    assert mid.max() == 600e3 and t.width[0] <= 200e3 and t.width[-1] <= 200e3
+    assert t.depth.max() == 11e3 and 0.4 < t.s[np.argmax(t.depth)] / t.length < 0.6
+    # continuous: zero just beyond the ends, the end values at the ends
+    w, d = t.at(jnp.asarray([-1e6, 0.0, 2e6, 4e6, 5e6]))
+    np.testing.assert_allclose(w, [0, 100e3, np.interp(2e6, t.s, t.width), 100e3, 0])
+    assert inf.named("valles", 0.1).trench.length == pytest.approx(4e5)
+    with pytest.raises(ConfigError, match="target = 'mars'"):
+        inf.named("mars")
+
+
+# ------------------------------------------------------------------------------ losses
+def test_trench_loss_is_zero_on_its_own_target(truth_outcome, synthetic):
+    loss = float(inf.loss(truth_outcome, CFG, synthetic))
+    assert loss < 1e-28
+
+
+def test_trench_loss_gradients_are_finite_everywhere(truth_outcome):
+    """Through the depth map: on the simulated one, an empty one and a flat one, against
+    the (scaled) Valles target."""
+    tgt = inf.named("valles", 0.1).trench
+    tr = truth_outcome.trench
+
+    def f(depth):
+        p = inf.profiles(tr._replace(smooth_depth=depth), CFG)
+        r = inf.trench_residuals(p, tgt)
+        return jnp.sum(r * r)
+
+    for depth in (tr.smooth_depth, jnp.zeros_like(tr.smooth_depth),
+                  jnp.full_like(tr.smooth_depth, 5e3)):
+        v, g = jax.value_and_grad(f)(depth)
+        assert np.isfinite(float(v)) and np.all(np.isfinite(np.asarray(g)))
+
+
+def _moon_states(target, n_each=3):
+    rs, vs = [], []
+    for k, m in enumerate(target.moons):
+        for j in range(n_each):
+            r, v = orbits.from_classical(m.a, m.e, m.i, 0.3 * j, 0.7 * k, 1.1 * j + 0.2,
+                                         SI["mars_gm"])
+            rs.append(r)
+            vs.append(v)
+    return jnp.stack(rs), jnp.stack(vs)
+
+
+def test_orbit_loss_is_zero_on_its_own_target():
+    raw = inf.phobos_deimos("raw")
+    r, v = _moon_states(raw)
+    n = r.shape[0]
+    mass = jnp.full(n, raw.mass / n)
+    res = inf.orbit_residuals(r, v, jnp.ones(n), mass, raw)
+    assert float(jnp.sum(res * res)) < 1e-18  # rv -> elements round trip: 1e-10
+    # equivalent elements: a_eq = a for circular orbits
+    circ = inf.OrbitTarget(moons=tuple(m._replace(e=0.0) for m in raw.moons))
+    r, v = _moon_states(circ)
+    res = inf.orbit_residuals(r, v, jnp.ones(n), mass, circ)
+    assert float(jnp.sum(res * res)) < 1e-18
+    # off target, the loss is positive and grows with the mismatch
+    res2 = inf.orbit_residuals(r * 1.1, v, jnp.ones(n), mass, circ)
+    assert float(jnp.sum(res2 * res2)) > 1e-3
+
+
+def test_orbit_loss_gradients_finite_and_match_finite_differences():
+    tgt = inf.phobos_deimos()
+    r, v = _moon_states(tgt)
+    # add an unbound, a parabolic, a grid particle (weight 0) and a surface-grazing one
+    mu, R = SI["mars_gm"], SI["mars_radius"]
+    extra_r = jnp.asarray([[2 * R, 0, 0], [2 * R, 0, 0], [0, R, 0], [R, 0, 0]])
+    extra_v = jnp.asarray([[0, 1e4, 0], [0, math.sqrt(2 * mu / (2 * R)), 0], [0, 0, 0],
+                           [0, 3.0e3, 100.0]])
+    r, v = jnp.concatenate([r * 1.05, extra_r]), jnp.concatenate([v, extra_v])
+    mass = jnp.full(r.shape[0], 1e15)
+    weight = jax.vmap(capture_weight)(r, v)
+
+    def f(v):
+        w = jax.vmap(capture_weight)(r, v)
+        res = inf.orbit_residuals(r, v, w, mass, tgt)
+        return jnp.sum(res * res)
+
+    g = jax.grad(f)(v)
+    assert np.all(np.isfinite(np.asarray(g)))
+    assert float(jnp.sum(weight[:6])) > 5  # the moon-like states count
+    h = 1e-3  # m/s
+    for k in (0, 4):
+        e = jnp.zeros_like(v).at[k, 1].set(h)
+        fd = (float(f(v + e)) - float(f(v - e))) / (2 * h)
+        np.testing.assert_allclose(float(g[k, 1]), fd, rtol=1e-5)
+    # nothing captured: only the mass term, gradient zero and finite
+    g0 = jax.grad(lambda v: jnp.sum(inf.orbit_residuals(r, v, jnp.zeros(r.shape[0]), mass,
+                                                         tgt) ** 2))(v)
+    assert np.all(np.asarray(g0) == 0)
+
+
+# --------------------------------------------------------------------------- gradients
+def test_forward_reverse_and_finite_differences_agree():
+    """d loss / d(angle, speed, mass) through simulate, float64, a reduced config: forward
+    mode (jacfwd), reverse mode (grad) and central differences."""
+    cfg = SHORT
+    tgt = inf.Target(trench=inf.from_profiles(inf.profiles(
+        jax.jit(lambda x: simulate(x, cfg))(TRUTH).trench, cfg)))
+    x0 = TRUTH * np.array([1.15, 1.05, 1.2])
+    tf = Transform(mass_scale=cfg.nominal_mass)
+    u0 = jnp.asarray(tf.unbounded(x0))
+    fwd = jax.jit(jax.grad(inf.objective(tgt, cfg, cfg.nominal(), tf, mode="forward")))
+    rev = jax.jit(jax.grad(inf.objective(tgt, cfg, cfg.nominal(), tf, mode="reverse")))
+    value = jax.jit(inf.objective(tgt, cfg, cfg.nominal(), tf))
+    gf, gr = np.asarray(fwd(u0)), np.asarray(rev(u0))
+    assert np.all(np.isfinite(gf)) and np.all(np.abs(gf) > 0)
+    np.testing.assert_allclose(gr, gf, rtol=1e-8)
+    for k, h in enumerate((1e-4, 1e-4, 1e-4)):
+        e = jnp.zeros(3).at[k].set(h)
+        fd = (float(value(u0 + e)) - float(value(u0 - e))) / (2 * h)
+        np.testing.assert_allclose(gf[k], fd, rtol=2e-4)  # truncation O(h^2); measured 1e-6
+
+
+# ----------------------------------------------------------------------------- fitting
+def test_bounds_transform_round_trip_and_refusals():
+    tf = Transform(mass_scale=1e18)
+    for x in ([0.1, 6e3, 3e17], [1.5, 2e4, 1e19]):
+        np.testing.assert_allclose(np.asarray(tf.physical(tf.unbounded(x))), x, rtol=1e-10)
+    for bad, match in (([0.0, 6e3, 1e18], "angle = 0.0"), ([0.1, 4e3, 1e18], "speed = 4000.0"),
+                       ([0.1, 6e3, -1.0], "mass = -1.0")):
+        with pytest.raises(ConfigError, match=match):
+            tf.unbounded(bad)
+
+
+def test_fit_recovers_synthetic_parameters(synthetic, tmp_path):
+    """From (14 deg, 11.5 km/s, 1.6 x mass): the angle comes back within 0.5 deg and the
+    kinetic energy within 3% (measured: 0.17 deg, 0.4%, loss 2.3 -> 1e-4 in 60 Adam steps);
+    mass and speed singly are
+    degenerate in a trench (they trade at fixed energy), which the Laplace correlation
+    shows.  With the speed known, the mass comes back within 5% (measured 1%)."""
+    start = np.array([math.radians(14.0), 11.5e3, 1.6 * CFG.nominal_mass])
+    out = tmp_path / "fit.h5"
+    res = inf.fit(synthetic, CFG, [start], steps=60, learning_rate=0.1, out=str(out),
+                  progress=False)
+    x = inf.as_vector(res.params)
+    assert abs(math.degrees(x[0] - TRUTH[0])) < 0.5
+    energy = lambda x: 0.5 * x[2] * x[1] ** 2  # noqa: E731
+    assert abs(energy(x) / energy(TRUTH) - 1) < 0.03
+    assert res.loss < 1e-2 * res.history[0]["loss"][0]
+    with h5py.File(out) as f:
+        assert f.attrs["kind"] == "fit" and f["starts/0/loss"].shape == (60,)
+        assert f["starts/0/x"].shape == (60, 3) and np.all(np.isfinite(f["starts/0/grad"][...]))
+        np.testing.assert_allclose(f["best/x"][...], x)
+    # speed known: angle and mass
+    start2 = np.array([math.radians(14.0), TRUTH[1], 1.6 * CFG.nominal_mass])
+    res2 = inf.fit(synthetic, CFG, [start2], steps=30, learning_rate=0.1,
+                   free=("angle", "mass"), progress=False)
+    x2 = inf.as_vector(res2.params)
+    assert x2[1] == TRUTH[1]
+    assert abs(math.degrees(x2[0] - TRUTH[0])) < 0.5
+    assert abs(x2[2] / TRUTH[2] - 1) < 0.05
+
+
+def test_fit_refuses_bad_input_before_compiling(synthetic):
+    for kw, match in ((dict(optimizer="sgd"), "optimizer = 'sgd'"), (dict(steps=0), "steps = 0"),
+                      (dict(learning_rate=-1.0), "learning_rate = -1.0"),
+                      (dict(free=("depth",)), "free = "), (dict(mode="central"), "mode = ")):
+        with pytest.raises(ConfigError, match=match):
+            inf.fit(synthetic, CFG, [TRUTH], progress=False, **kw)
+    with pytest.raises(ConfigError, match="does not fit the patch"):
+        inf.fit(inf.named("valles"), CFG, [TRUTH], progress=False)
+
+
+def test_lbfgs_and_nonfinite_guard():
+    cfg = SHORT
+    tgt = inf.Target(trench=inf.from_profiles(inf.profiles(
+        jax.jit(lambda x: simulate(x, cfg))(TRUTH).trench, cfg)))
+    start = TRUTH * np.array([1.3, 1.0, 1.0])
+    res = inf.fit(tgt, cfg, [start], steps=3, optimizer="lbfgs", free=("angle",),
+                  progress=False)
+    loss = res.history[0]["loss"]
+    assert np.all(np.diff(loss) < 0), loss  # the Armijo line search only accepts decreases
+    assert loss[-1] < 0.5 * loss[0], loss
+    # apply_if_finite: a NaN gradient leaves the parameters where they are
+    opt = _optimizer("adam", 0.1, 1.0, 10)
+    u = jnp.ones(3)
+    with jax.numpy_dtype_promotion("standard"):  # optax's counters (see inference.fit)
+        state = opt.init(u)
+        upd, state = opt.update(jnp.asarray([jnp.nan, 1.0, 1.0]), state, u)
+    np.testing.assert_array_equal(np.asarray(upd), 0.0)
+
+
+# ------------------------------------------------------------------------- uncertainty
+def test_gauss_newton_is_exact_for_a_linear_model():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(50, 3))
+    sigma = 0.3
+    np.testing.assert_allclose(inf.gauss_newton(X, sigma), sigma**2 * np.linalg.inv(X.T @ X),
+                               rtol=1e-10)
+
+
+def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synthetic):
+    """The Laplace covariance is ``pinv(J^T J)`` (exact for linear models, above) of the
+    forward-mode residual Jacobian J, here checked column by column against central
+    differences of the residuals in (angle, speed, ln mass).  (A Hessian check is not
+    possible: plastic yield makes the outcome piecewise smooth, so gradients jump.  The
+    point is off the exact truth by 0.1%: there the aligned bins sit on the synthetic
+    target's knots, where its piecewise-linear profile has a kink.)  At this resolution
+    the trench trades angle against mass (a steeper impact digs like a heavier one):
+    correlation -0.96 measured; speed is constrained on its own (-0.05)."""
+    x = TRUTH * np.array([1.001, 0.999, 1.002])
+    lap = inf.laplace(synthetic, CFG, x, sigma=0.05)
+    assert np.all(np.isfinite(lap.covariance)) and np.all(lap.std > 0)
+    res = jax.jit(inf.residual_fn(synthetic, CFG, CFG.nominal(), forward_mode=False))
+    y0 = np.array([x[0], x[1], math.log(x[2])])
+    phys = lambda y: np.array([y[0], y[1], math.exp(y[2])])  # noqa: E731
+    hs = 1e-6 * np.array([x[0], x[1], 1.0])
+    for k, (h, e) in enumerate(zip(hs, np.eye(3))):
+        fd = (np.asarray(res(phys(y0 + h * e))) - np.asarray(res(phys(y0 - h * e)))) / (
+            2 * h * lap.sigma)
+        col = lap.jacobian[:, k]
+        assert np.linalg.norm(fd - col) < 1e-3 * np.linalg.norm(col), k  # measured 1e-4
+    assert lap.correlation[0, 2] < -0.9
+    assert "correlation" in lap.table()
+
+
+# --------------------------------------------------------------------------- ensembles
+def test_isotropic_angles_follow_sin_squared():
+    n = 20000
+    a = np.sort(np.asarray(inf.isotropic_angles(jax.random.key(0), n)))
+    cdf = np.arange(1, n + 1) / n
+    ks = np.max(np.abs(cdf - np.sin(a) ** 2))
+    assert ks < 1.63 / math.sqrt(n)  # Kolmogorov-Smirnov at the 1% level
+    assert abs(np.median(np.degrees(a)) - 45.0) < 1.0  # P(theta < 45 deg) = 1/2
+
+
+def test_ensemble_refuses_bad_rows():
+    with pytest.raises(ConfigError, match="batch row 1"):
+        inf.ensemble([TRUTH, [2.0, 1e4, 1e18]], CFG)
+    with pytest.raises(ConfigError, match="batch shape"):
+        inf.ensemble(np.zeros((2, 2)), CFG)
+
+
+SHARDED = r"""
+import json, sys, math, dataclasses
+import jax, numpy as np
+jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, {tests!r})
+import inference as inf
+from test_grazing import CFG
+from jaxmpm import grazing as gz
+cfg = dataclasses.replace(CFG, mpm_duration=15.0)
+xs = np.array([[math.radians(a), v, CFG.nominal_mass] for a, v in ((10, 9e3), (30, 1e4), (60, 11e3))])
+res = inf.ensemble(xs, cfg, out={out!r})
+one = [float(gz.simulate(inf.with_values(cfg.nominal(), x), cfg).trench.volume) for x in xs]
+print(json.dumps({{"devices": jax.device_count(), "batched": res.trench_volume.tolist(),
+                  "loop": one}}))
+"""
+
+
+def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
+    out = tmp_path / "ens.h5"
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_ENABLE_X64="1")
+    code = SHARDED.format(tests=os.path.dirname(__file__), out=str(out))
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert r["devices"] == 2
+    # batching reorders float64 reductions: 1e-10 measured (test_grazing: vmap == loop)
+    np.testing.assert_allclose(r["batched"], r["loop"], rtol=1e-8)
+    xs, summ = inf.ensemble_read(str(out))
+    assert xs.shape == (3, 3) and summ.trench_volume.shape == (3,)
+    files = inf.ensemble_plot(xs, summ, tmp_path / "plots")
+    assert all(os.path.getsize(f) > 1000 for f in files)
