@@ -1,4 +1,4 @@
-"""The ``jaxmpm`` command: ``scenarios``, ``run``, ``info``, ``plot``.
+"""The ``jaxmpm`` command: ``scenarios``, ``run``, ``info``, ``plot``, ``fit``.
 
 Bad input exits with status 2 and one line on stderr, never a traceback.
 """
@@ -126,6 +126,10 @@ def cmd_info(args) -> int:
     from .io import read
 
     with read(args.file) as f:
+        if f.attrs.get("kind") in ("fit", "ensemble"):
+            from inference import cli as icli
+
+            return (icli.info if f.attrs["kind"] == "fit" else icli.info_ensemble)(args.file, f)
         if f.attrs.get("kind", "mpm") == "orbits":
             return _info_orbits(args.file, f)
         if f.attrs.get("kind", "mpm") == "grazing":
@@ -275,9 +279,23 @@ def cmd_plot(args) -> int:
         raise ConfigError(f"--out = {args.out!r} cannot be written: {e.strerror}") from None
     if not os.access(args.out, os.W_OK):
         raise ConfigError(f"--out = {args.out!r} cannot be written: permission denied")
-    for p in plot_run(args.file, args.out):
+    with read(args.file) as f:
+        kind = f.attrs.get("kind", "mpm")
+    if kind in ("fit", "ensemble"):
+        from inference import cli as icli
+
+        paths = (icli.plot if kind == "fit" else icli.plot_ensemble_file)(args.file, args.out)
+    else:
+        paths = plot_run(args.file, args.out)
+    for p in paths:
         print(f"wrote {p}")
     return 0
+
+
+def cmd_fit(args) -> int:
+    from inference.cli import cmd_fit as run_fit  # the inference layer sits above the CLI's
+
+    return run_fit(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -302,6 +320,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--out", required=True, help="directory for the PNGs")
     p.set_defaults(fn=cmd_plot)
+    p = sub.add_parser("fit", help="fit impact angle, speed and mass to a target (optax)")
+    p.add_argument("target", help="valles, phobos-deimos, valles+phobos-deimos, or a finished "
+                   "grazing-mars run file whose trench is the target")
+    p.add_argument("--out", required=True, help="output HDF5 file (written every iteration)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="grazing-mars parameter (repeatable); angle, speed and mass set the "
+                   "start")
+    p.add_argument("--steps", type=int, default=30, help="iterations per start (30)")
+    p.add_argument("--starts", type=int, default=1,
+                   help="number of starts: the given one and perturbations of it (1)")
+    p.add_argument("--optimizer", default="adam", help="adam (default) or lbfgs")
+    p.add_argument("--lr", type=float, default=0.1, help="Adam learning rate (0.1)")
+    p.add_argument("--mode", default="forward", help="forward (jacfwd, default) or reverse")
+    p.add_argument("--free", default="angle,speed,mass",
+                   help="parameters fitted, comma-separated (angle,speed,mass)")
+    p.add_argument("--target-scale", type=float, default=1.0,
+                   help="scale the Valles trench by this factor (for reduced patches)")
+    p.add_argument("--no-laplace", action="store_true",
+                   help="skip the Laplace covariance at the optimum")
+    p.add_argument("--slice", type=int, default=0, metavar="N",
+                   help="also evaluate an N x N loss slice in speed and mass (0: none)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(fn=cmd_fit)
     return ap
 
 

@@ -315,3 +315,36 @@ def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
     assert xs.shape == (3, 3) and summ.trench_volume.shape == (3,)
     files = inf.ensemble_plot(xs, summ, tmp_path / "plots")
     assert all(os.path.getsize(f) > 1000 for f in files)
+
+
+# -------------------------------------------------------------------------------- CLI
+def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
+    """A synthetic recovery from the command line: run, fit its trench from 13 deg,
+    info, plot; and bad input exits 2 with one line."""
+    from jaxmpm.cli import main
+    from test_grazing import SMALL_SETS
+
+    sets = [a for s in SMALL_SETS if not s.startswith("mpm_duration") for a in ("--set", s)]
+    sets += ["--set", "mpm_duration=15"]
+    run, fit = str(tmp_path / "run.h5"), str(tmp_path / "fit.h5")
+    assert main(["run", "grazing-mars", "--out", run, "--quiet", *sets]) == 0
+    fit_sets = [a for s in sets[1::2] if not s.startswith("frames") for a in ("--set", s)]
+    assert main(["fit", run, "--out", fit, "--steps", "3", "--quiet", "--set", "angle=13",
+                 *fit_sets]) == 0
+    capsys.readouterr()
+    assert main(["info", fit]) == 0
+    text = capsys.readouterr().out
+    assert "start 1:     3 iterations" in text and "laplace:" in text and "best:" in text
+    assert main(["plot", fit, "--out", str(tmp_path / "plots")]) == 0
+    assert os.path.getsize(tmp_path / "plots" / "fit_paths.png") > 1000
+    with h5py.File(fit) as f:
+        loss = f["starts/0/loss"][...]
+        assert loss.shape == (3,) and loss[-1] < loss[0]
+        assert f["laplace/covariance"].shape == (3, 3)
+    for argv, match in ((["fit", "mars", "--out", fit], "TARGET = 'mars'"),
+                        (["fit", "valles", "--out", fit, "--optimizer", "sgd"], "--optimizer"),
+                        (["fit", "valles", "--out", fit, "--set", "angle=95"], "angle"),
+                        (["fit", run, "--out", fit, "--set", "spacing=50e3"], "bins")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert match in err and len(err.strip().splitlines()) == 1, err

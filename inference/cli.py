@@ -1,0 +1,206 @@
+"""``jaxmpm fit TARGET --out fit.h5``: fit angle, speed and mass of the grazing-mars
+scenario to a target; ``info`` and ``plot`` of fit and ensemble files.
+
+TARGET is ``valles``, ``phobos-deimos``, ``valles+phobos-deimos`` or a grazing-mars run
+file (its simulated trench becomes the target: a synthetic recovery).  The starting point
+and the configuration are the scenario's (``--set angle=14 --set spacing=60e3 ...``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import h5py
+import numpy as np
+
+from jaxmpm.errors import ConfigError
+
+from . import targets as tg
+
+
+def _target(name: str, scale: float, fit_cfg):
+    if name in tg.TARGETS:
+        return tg.named(name, scale)
+    from jaxmpm.io import read
+
+    if not os.path.isfile(name):
+        raise ConfigError(f"TARGET = {name!r} is invalid: must be one of {', '.join(tg.TARGETS)}"
+                          " or a finished grazing-mars run file")
+    with read(name, "TARGET") as f:
+        if f.attrs.get("kind") != "grazing" or "outcome/trench/smooth_depth" not in f:
+            raise ConfigError(f"TARGET = {name!r} is invalid: must be one of "
+                              f"{', '.join(tg.TARGETS)} or a finished grazing-mars run file")
+        t = f["outcome/trench"]
+        depth, s = t["smooth_depth"][...], t["s_centres"][...]
+    import jax.numpy as jnp
+
+    from jaxmpm import grazing as gz
+
+    from .losses import from_profiles, profiles
+
+    class _T:  # the fields profiles() reads
+        smooth_depth = jnp.asarray(depth)
+        s_centres = jnp.asarray(s)
+
+    s_edges, _ = gz.trench_bins(fit_cfg)
+    if len(s_edges) - 1 != len(s):
+        raise ConfigError(f"TARGET = {name!r}: its trench map has {len(s)} bins along the "
+                          f"track, the fit's configuration {len(s_edges) - 1}; use the run's "
+                          "patch (--set length=..., spacing=...)")
+    return tg.Target(trench=from_profiles(profiles(_T, fit_cfg), name=os.path.basename(name)),
+                     name=os.path.basename(name))
+
+
+def cmd_fit(args) -> int:
+    from jaxmpm import scenarios
+    from jaxmpm.cli import _parse_sets
+    from jaxmpm.io import check_writable
+
+    from .fit import MODES, NAMES, OPTIMIZERS, fit, perturbed_starts
+
+    scenario = scenarios.get("grazing-mars")
+    config = scenario.config(_parse_sets(args.set))
+    for name, value, ok, valid in (
+        ("--steps", args.steps, args.steps >= 1, ">= 1"),
+        ("--starts", args.starts, args.starts >= 1, ">= 1"),
+        ("--optimizer", args.optimizer, args.optimizer in OPTIMIZERS, f"one of {OPTIMIZERS}"),
+        ("--mode", args.mode, args.mode in MODES, f"one of {MODES}"),
+        ("--lr", args.lr, args.lr > 0 and math.isfinite(args.lr), "> 0"),
+        ("--target-scale", args.target_scale, args.target_scale > 0, "> 0"),
+        ("--slice", args.slice, args.slice == 0 or args.slice >= 2, "0 or >= 2"),
+    ):
+        if not ok:
+            raise ConfigError(f"{name} = {value!r} is invalid: must be {valid}")
+    free = tuple(n.strip() for n in args.free.split(",") if n.strip())
+    if not free or any(n not in NAMES for n in free):
+        raise ConfigError(f"--free = {args.free!r} is invalid: must be a comma-separated "
+                          f"subset of {','.join(NAMES)}")
+    check_writable(args.out)
+    setup = scenario.builder(config)
+    target = _target(args.target, args.target_scale, setup.cfg)
+    p = setup.params
+    x0 = np.asarray([float(p.angle), float(p.speed), float(p.mass)])
+    starts = perturbed_starts(x0, args.starts)
+    res = fit(target, setup.cfg, starts, base=p, steps=args.steps, optimizer=args.optimizer,
+              learning_rate=args.lr, mode=args.mode, free=free, out=args.out,
+              progress=not args.quiet)
+    a, v, m = (float(t) for t in (res.params.angle, res.params.speed, res.params.mass))
+    print(f"best (start {res.best_start + 1}): loss {res.loss:.4g}; angle "
+          f"{math.degrees(a):.3f} deg, speed {v:.1f} m/s, mass {m:.4g} kg")
+    if not args.no_laplace:
+        from .uncertainty import laplace
+
+        lap = laplace(target, setup.cfg, [a, v, m], base=p)
+        with h5py.File(args.out, "a") as f:
+            g = f.create_group("laplace")
+            g.attrs["sigma"] = lap.sigma
+            g.attrs["coordinates"] = "angle [rad], speed [m/s], ln mass"
+            for k in ("x", "covariance", "std", "correlation", "jacobian"):
+                g.create_dataset(k, data=getattr(lap, k))
+        print(lap.table())
+    if args.slice:
+        from .uncertainty import landscape
+
+        sl = landscape(target, setup.cfg, [a, v, m], n=args.slice, base=p)
+        with h5py.File(args.out, "a") as f:
+            g = f.create_group("slice")
+            g.attrs["axes"] = [NAMES[k] for k in sl.axes]
+            g.create_dataset("values0", data=sl.values[0])
+            g.create_dataset("values1", data=sl.values[1])
+            g.create_dataset("loss", data=sl.loss)
+            g.create_dataset("x", data=sl.x)
+    print(f"wrote {args.out}")
+    return 0
+
+
+# ------------------------------------------------------------------------ info / plot
+def info(path, f) -> int:
+    a = f.attrs
+    print(f"file:        {path} (schema {int(a['schema_version'])}, fit)")
+    print(f"target:      {a['target']}   optimizer {a['optimizer']}, {a['mode']}-mode "
+          f"gradients, {int(a['steps'])} steps per start")
+    for k in sorted(f["starts"], key=int):
+        g = f["starts"][k]
+        if g["loss"].shape[0] == 0:
+            print(f"start {int(k) + 1}:     no finished iteration")
+            continue
+        x0, x1 = g["x"][0], g["x"][-1]
+        print(f"start {int(k) + 1}:     {g['loss'].shape[0]} iterations, loss {g['loss'][0]:.4g}"
+              f" -> {g['loss'][-1]:.4g}; angle {math.degrees(x0[0]):.2f} -> "
+              f"{math.degrees(x1[0]):.2f} deg, speed {x0[1]:.0f} -> {x1[1]:.0f} m/s, mass "
+              f"{x0[2]:.3g} -> {x1[2]:.3g} kg")
+    if "best" in f:
+        x = f["best/x"][...]
+        print(f"best:        loss {float(f['best'].attrs['loss']):.4g} (start "
+              f"{int(f['best'].attrs['start']) + 1}): angle {math.degrees(x[0]):.3f} deg, "
+              f"speed {x[1]:.1f} m/s, mass {x[2]:.4g} kg")
+    else:
+        print("best:        (fit not finished)")
+    if "laplace" in f:
+        g = f["laplace"]
+        s = g["std"][...]
+        c = g["correlation"][...]
+        print(f"laplace:     sigma {float(g.attrs['sigma']):g} (relative); std angle "
+              f"{math.degrees(s[0]):.3g} deg, speed {s[1]:.3g} m/s, mass {s[2]:.3g} kg")
+        print(f"correlation: angle-speed {c[0, 1]:+.3f}, angle-ln mass {c[0, 2]:+.3f}, "
+              f"speed-ln mass {c[1, 2]:+.3f}")
+    return 0
+
+
+def plot(path, out_dir) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    with h5py.File(path, "r") as f:
+        starts = [f["starts"][k] for k in sorted(f["starts"], key=int)]
+        fig, axs = plt.subplots(1, 4, figsize=(16, 3.8), constrained_layout=True)
+        for k, g in enumerate(starts):
+            it = np.arange(g["loss"].shape[0])
+            x = g["x"][...]
+            axs[0].semilogy(it, g["loss"][...], label=f"start {k + 1}")
+            axs[1].plot(it, np.degrees(x[:, 0]))
+            axs[2].plot(it, x[:, 1] / 1e3)
+            axs[3].semilogy(it, x[:, 2])
+        for ax, lab in zip(axs, ("loss", "angle [deg]", "speed [km/s]", "mass [kg]")):
+            ax.set(xlabel="iteration", ylabel=lab)
+        axs[0].legend()
+        fig.suptitle(f"fit to {f.attrs['target']}: loss and parameter paths")
+        written.append(os.path.join(out_dir, "fit_paths.png"))
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
+        if "slice" in f:
+            from .uncertainty import Slice, plot_slice
+
+            g = f["slice"]
+            axes = tuple(("angle", "speed", "mass").index(n) for n in g.attrs["axes"])
+            sl = Slice(axes, (g["values0"][...], g["values1"][...]), g["loss"][...],
+                       g["x"][...])
+            written.append(plot_slice(sl, os.path.join(out_dir, "fit_slice.png")))
+    return written
+
+
+def info_ensemble(path, f) -> int:
+    xs = f["params"][...]
+    s = f["summary"]
+    print(f"file:        {path} (schema {int(f.attrs['schema_version'])}, ensemble of "
+          f"{len(xs)})")
+    print(f"angles:      {np.degrees(xs[:, 0]).min():.2f} .. {np.degrees(xs[:, 0]).max():.2f} "
+          f"deg; speeds {xs[:, 1].min():.0f} .. {xs[:, 1].max():.0f} m/s; masses "
+          f"{xs[:, 2].min():.3g} .. {xs[:, 2].max():.3g} kg")
+    for k in ("trench_length", "trench_max_width", "trench_max_depth", "captured_mass"):
+        v = s[k][...]
+        print(f"{k + ':':<18} min {v.min():.4g}, median {np.median(v):.4g}, max {v.max():.4g} "
+              f"[{s[k].attrs['unit']}]")
+    return 0
+
+
+def plot_ensemble_file(path, out_dir) -> list[str]:
+    from .ensemble import plot as plot_ens
+    from .ensemble import read as read_ens
+
+    xs, res = read_ens(path)
+    return plot_ens(xs, res, out_dir)
