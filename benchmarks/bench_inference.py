@@ -1,0 +1,182 @@
+"""Cost of derivatives and ensembles of ``simulate`` (issue 5's targets).
+
+    python benchmarks/bench_inference.py                 # seed scale (36 km, ~12,000 particles)
+    python benchmarks/bench_inference.py --spacing 60e3  # a quicker, coarser run
+
+Measured, each after a warm-up call (compilation excluded), for the combined
+Valles + Phobos/Deimos loss:
+
+* forward: the loss; forward mode: value and ``jacfwd`` over (angle, speed, mass), the
+  default for fits (target <= 3x forward); reverse mode: ``grad`` with "sqrt"
+  checkpointing (target <= 4x and bounded memory).  Memory is XLA's own account of the
+  compiled program (``memory_analysis``: arguments + outputs + temporaries), which is what
+  the derivative adds; peak RSS of the process is also recorded.
+* ensemble: ``inference.ensemble`` of 8 members against one run, on one device and
+  sharded over 2 CPU devices (``--xla_force_host_platform_device_count=2``, its own
+  process; target <= 6x one run).
+* gradient norm against the simulated horizon (MPM duration) at a coarse spacing, to show
+  where gradients stop being informative.
+
+Writes a JSON line per measurement to stdout and, with ``--out``, to a file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import time
+
+
+def _timed(f, *args, repeats=2):
+    import jax
+
+    jax.block_until_ready(f(*args))  # compile + warm up
+    best = math.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def _memory(f, *args) -> int:
+    m = f.lower(*args).compile().memory_analysis()
+    return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
+
+
+def derivatives(spacing: float, repeats: int) -> list[dict]:
+    import jax
+    import numpy as np
+
+    import inference as inf
+    import jaxmpm.scenarios as S
+    from inference.fit import Transform, objective
+    from jaxmpm import grazing as gz
+
+    setup = S.get("grazing-mars").build(spacing=spacing)
+    cfg = setup.cfg
+    target = inf.named("valles+phobos-deimos")
+    tf = Transform(mass_scale=cfg.nominal_mass)
+    u = jax.numpy.asarray(tf.unbounded(inf.as_vector(setup.params)))
+    value = jax.jit(objective(target, cfg, setup.params, tf))
+    fwd = jax.jit(jax.value_and_grad(objective(target, cfg, setup.params, tf, mode="forward")))
+    rcfg = dataclasses.replace(cfg, checkpoints="sqrt")
+    rev = jax.jit(jax.value_and_grad(objective(target, rcfg, setup.params, tf, mode="reverse")))
+    n = len(gz.patch(cfg).x) + cfg.impactor_particles
+    rows = []
+    t_val = _timed(value, u, repeats=repeats)
+    m_val = _memory(value, u)
+    base = {"spacing_m": spacing, "particles": n,
+            "mpm_steps": gz.n_steps(cfg)}
+    rows.append({**base, "what": "forward (loss)", "seconds": round(t_val, 2),
+                 "memory_mb": round(m_val / 2**20, 1)})
+    for name, f in (("forward mode (value + jacfwd, 3 params)", fwd),
+                    ("reverse mode (value + grad, sqrt checkpoints)", rev)):
+        t = _timed(f, u, repeats=repeats)
+        m = _memory(f, u)
+        g = np.asarray(f(u)[1])
+        rows.append({**base, "what": name, "seconds": round(t, 2),
+                     "time_ratio": round(t / t_val, 2), "memory_mb": round(m / 2**20, 1),
+                     "memory_ratio": round(m / m_val, 2), "grad_u": g.tolist()})
+    gf, gr = np.asarray(rows[1]["grad_u"]), np.asarray(rows[2]["grad_u"])
+    rows.append({**base, "what": "forward vs reverse gradient",
+                 "max_rel_diff": float(np.max(np.abs(gf - gr)) / np.max(np.abs(gf)))})
+    return rows
+
+
+def horizon(spacing: float, durations) -> list[dict]:
+    import jax
+    import numpy as np
+
+    import inference as inf
+    import jaxmpm.scenarios as S
+    from inference.fit import Transform, objective
+
+    rows = []
+    for d in durations:
+        setup = S.get("grazing-mars").build(spacing=spacing, mpm_duration=d, dtype="float64")
+        cfg = setup.cfg
+        tf = Transform(mass_scale=cfg.nominal_mass)
+        u = jax.numpy.asarray(tf.unbounded(inf.as_vector(setup.params)))
+        target = inf.named("valles")
+        v, g = jax.jit(jax.value_and_grad(objective(target, cfg, setup.params, tf)))(u)
+        rows.append({"what": "gradient norm vs horizon", "spacing_m": spacing,
+                     "mpm_duration_s": d, "loss": float(v),
+                     "grad_norm": float(np.linalg.norm(np.asarray(g))),
+                     "grad_u": np.asarray(g).tolist()})
+    return rows
+
+
+def ensemble(spacing: float, members: int) -> dict:
+    import jax
+    import numpy as np
+
+    import inference as inf
+    import jaxmpm.scenarios as S
+    from jaxmpm import grazing as gz
+
+    setup = S.get("grazing-mars").build(spacing=spacing)
+    cfg = setup.cfg
+    x0 = inf.as_vector(setup.params)
+    one = jax.jit(lambda x: inf.summary(gz.simulate(inf.with_values(setup.params, x), cfg)))
+    t_one = _timed(one, x0, repeats=1)
+    xs = np.stack([x0 * np.array([1 + 0.02 * k, 1 - 0.01 * k, 1 + 0.05 * k])
+                   for k in range(members)])
+    inf.ensemble(xs, cfg, setup.params)  # compile
+    t = time.perf_counter()
+    inf.ensemble(xs, cfg, setup.params)
+    t_ens = time.perf_counter() - t
+    return {"what": f"ensemble of {members}", "devices": jax.device_count(),
+            "spacing_m": spacing, "one_run_s": round(t_one, 2), "ensemble_s": round(t_ens, 2),
+            "ratio": round(t_ens / t_one, 2),
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--spacing", type=float, default=36e3)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--members", type=int, default=8)
+    ap.add_argument("--horizon-spacing", type=float, default=60e3)
+    ap.add_argument("--durations", type=float, nargs="*", default=[50.0, 150.0, 300.0, 600.0])
+    ap.add_argument("--only", choices=("derivatives", "ensemble", "horizon"))
+    ap.add_argument("--child-ensemble", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--out")
+    args = ap.parse_args()
+    if args.child_ensemble:
+        print(json.dumps(ensemble(args.spacing, args.members)))
+        return
+    rows = []
+
+    def emit(r):
+        print(json.dumps(r), flush=True)
+        rows.append(r)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(json.dumps(r) + "\n")
+
+    if args.only in (None, "derivatives"):
+        for r in derivatives(args.spacing, args.repeats):
+            emit(r)
+    if args.only in (None, "ensemble"):
+        for devices in (1, 2):
+            env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+            p = subprocess.run([sys.executable, __file__, "--child-ensemble", "--spacing",
+                                str(args.spacing), "--members", str(args.members)],
+                               capture_output=True, text=True, env=env)
+            if p.returncode:
+                sys.exit(p.stderr[-3000:])
+            emit(json.loads(p.stdout.strip().splitlines()[-1]))
+    if args.only in (None, "horizon"):
+        for r in horizon(args.horizon_spacing, args.durations):
+            emit(r)
+
+
+if __name__ == "__main__":
+    main()
