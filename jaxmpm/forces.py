@@ -5,6 +5,7 @@ from __future__ import annotations
 import abc
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -43,4 +44,7 @@ class PointMassGravity(AbstractBodyForce):
         r = x - self.centre.astype(x.dtype)
         r2 = jnp.sum(r * r, axis=-1, keepdims=True)
         safe = jnp.where(r2 > 0, r2, 1.0)
-        return jnp.where(r2 > 0, -self.gm.astype(x.dtype) * r / (safe * jnp.sqrt(safe)), 0.0)
+        # GM |r|^-3 from rsqrt: the JVP of r / |r|^3 squares |r|^3 (1e41 for Mars's radius),
+        # which overflows float32 and gave NaN tangents to free particles
+        inv = jax.lax.rsqrt(safe)
+        return jnp.where(r2 > 0, -(self.gm.astype(x.dtype) * inv * inv * inv) * r, 0.0)

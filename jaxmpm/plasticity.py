@@ -34,6 +34,9 @@ from jaxtyping import Array, Float
 from .errors import ConfigError
 
 
+_UNIT = 1e9  # [Pa]: the return map's internal stress unit
+
+
 class DruckerPrager(eqx.Module):
     """Strength table, one row per material id (the same ids as the elastic table).
 
@@ -77,6 +80,9 @@ class DruckerPrager(eqx.Module):
         """Return the trial stress (Voigt, ``xx, yy, [zz, yz, zx,] xy``) to the yield
         surface."""
         nn = 3 if stress.shape[-1] == 6 else 2  # normal components
+        # work in GPa: squares of stresses in Pa (and their tangents, which carry the
+        # square of a stress times its derivative) overflow float32 at impact pressures
+        stress_in, stress = stress, stress / _UNIT
         normal, shear = stress[:, :nn], stress[:, nn:]
         mean = jnp.mean(normal, axis=-1, keepdims=True)
         dev = normal - mean
@@ -85,15 +91,16 @@ class DruckerPrager(eqx.Module):
         q = jnp.where(j2 > 0, q, 0.0)
         pick = (lambda a: jnp.broadcast_to(a[0], material.shape)) if self.count == 1 else (
             lambda a: a[material])
-        c, mu, ymax, T = (pick(a).astype(stress.dtype) for a in
-                          (self.cohesion, self.friction, self.yield_max, self.tension))
+        c, mu, ymax, T = (pick(a).astype(stress.dtype) / u for a, u in
+                          ((self.cohesion, _UNIT), (self.friction, 1.0),
+                           (self.yield_max, _UNIT), (self.tension, _UNIT)))
         p = jnp.maximum(-mean[:, 0], -T)  # tension cut-off
         y = jnp.clip(c + mu * p, 0.0, ymax)
         scale = jnp.where(q > y, y / jnp.where(q > y, q, 1.0), 1.0)
         normal = -p[:, None] + scale[:, None] * dev
-        returned = jnp.concatenate([normal, scale[:, None] * shear], -1)
+        returned = jnp.concatenate([normal, scale[:, None] * shear], -1) * _UNIT
         # elastic states pass through untouched (bit for bit)
-        return jnp.where(((q > y) | (-mean[:, 0] < -T))[:, None], returned, stress)
+        return jnp.where(((q > y) | (-mean[:, 0] < -T))[:, None], returned, stress_in)
 
     def yield_stress(self, material, stress):
         """``Y(p)`` [Pa] at each particle's pressure (diagnostics, tests)."""
