@@ -109,13 +109,15 @@ def fly(gravity: PlanetGravity, r0, v0, t0, t1, *, surface_radius: float,
         escape_radius: float, rtol: float = 1e-10, atol: float = 1e-6,
         solver: diffrax.AbstractSolver | None = None, max_steps: int = 100_000,
         saveat_ts=None, throw: bool = True,
-        adjoint: diffrax.AbstractAdjoint | None = None) -> Flight:
+        adjoint: diffrax.AbstractAdjoint | None = None, checkpoints: int = 16) -> Flight:
     """Propagate particles from ``(r0, v0)`` at ``t0`` to ``t1`` [s] (batched over leading
     axes by ``vmap``), each stopping when it re-impacts (``|r| = surface_radius``, located by
     a root finder) or escapes (unbound and ``|r| > escape_radius``).
 
     Adaptive Dopri8 by default (``rtol``, ``atol`` in m and m/s).  Differentiable: reverse
-    mode by default, forward mode with ``adjoint=diffrax.ForwardMode()``.
+    mode by default (``diffrax.RecursiveCheckpointAdjoint`` with ``checkpoints`` saved
+    states per flight: diffrax's default for ``max_steps = 100000`` took 9 GB for 12,000
+    flights, 16 take 0.36 GB), forward mode with ``adjoint=diffrax.ForwardMode()``.
     """
     solver = diffrax.Dopri8() if solver is None else solver
     R, Resc = float(surface_radius), float(escape_radius)
@@ -143,7 +145,7 @@ def fly(gravity: PlanetGravity, r0, v0, t0, t1, *, surface_radius: float,
             stepsize_controller=controller, event=event, max_steps=max_steps,
             saveat=diffrax.SaveAt(t1=True) if saveat_ts is None else
             diffrax.SaveAt(ts=saveat_ts, t1=True), throw=False,
-            adjoint=adjoint or diffrax.RecursiveCheckpointAdjoint())
+            adjoint=adjoint or diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints))
         r1 = sol.ys[0][-1]
         low = jnp.sum(r1 * r1) < (0.5 * (R + Resc)) ** 2
         fate = jnp.where(sol.event_mask, jnp.where(low, REIMPACTED, ESCAPED), FLYING)
