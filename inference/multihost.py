@@ -30,8 +30,9 @@ import sys
 def run(args) -> None:
     import jax
 
-    if jax.default_backend() == "cpu" or args.cpu:
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    # CPU collectives between processes (harmless on GPUs, where NCCL is used); asking
+    # for the backend here would initialise it before jax.distributed, which is refused
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator_address=args.coordinator,
                                num_processes=args.num_processes, process_id=args.process_id)
     jax.config.update("jax_enable_x64", True)
@@ -83,7 +84,6 @@ def main(argv=None):
                     help="start N local processes running this example")
     ap.add_argument("--members", type=int, default=4)
     ap.add_argument("--small", action="store_true", help="the reduced test configuration")
-    ap.add_argument("--cpu", action="store_true", help="use gloo collectives")
     ap.add_argument("--out", help="HDF5 file (written by process 0)")
     args = ap.parse_args(argv)
     if args.launch:

@@ -348,3 +348,22 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert match in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_multihost_example_runs_in_two_processes(tmp_path):
+    """The jax.distributed example (README, "Ensembles"): two local processes, one CPU
+    device each, gloo collectives; process 0 writes the gathered ensemble."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "mh.h5"
+    root = os.path.join(os.path.dirname(__file__), "..")
+    p = subprocess.run([sys.executable, "-m", "inference.multihost", "--launch", "2", "--small",
+                        "--members", "2", "--coordinator", f"localhost:{port}", "--out",
+                        str(out)], capture_output=True, text=True, timeout=600, cwd=root)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "2 members on 2 devices in 2 processes" in p.stdout
+    xs, summ = inf.ensemble_read(str(out))
+    assert xs.shape == (2, 3) and np.all(summ.trench_volume > 0)
