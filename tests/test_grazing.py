@@ -123,6 +123,50 @@ def test_obliquity_trend():
     assert float(tr.volume[1]) > 1.5 * float(tr.volume[0])
 
 
+def test_soft_captured_mass_through_the_flight_stage_matches_finite_differences(outcome):
+    """simulate's ejecta stage (diffrax free flight to t_end with re-impact and escape
+    events, capture weight, mass sum) on the reduced run's final state, with three of its
+    particles made free on orbits launched 300 km up (bound, periapsis above the surface:
+    captured): d soft_captured_mass / d(launch speed) by jvp (forward mode), grad (reverse)
+    and central differences.  (Nothing is captured by the reduced impact itself.)"""
+    import diffrax
+
+    R, mu = SI["mars_radius"], SI["mars_gm"]
+    cfg = dataclasses.replace(CFG, t_end=4000.0)
+    start = gz.initial(cfg.nominal(), cfg)
+    final = outcome.final
+    idx = jnp.asarray([0, 1, 2])
+    axes = np.asarray(start.axes)
+    up, along = axes[2], axes[0]
+    r_pc = (R + 300e3) * up  # planet frame: 300 km above the contact point
+    x_site = np.asarray(gz.to_site(jnp.asarray(r_pc[None]), start.axes, R))[0]
+
+    def soft(speeds, adjoint=None):
+        v_pc = speeds[:, None] * jnp.asarray(along)[None]  # horizontal launches
+        v_site = v_pc @ start.axes.T
+        p = final.state.particles
+        p = eqx.tree_at(lambda q: (q.x, q.v), p, (p.x.at[idx].set(x_site), p.v.at[idx].set(v_site)))
+        c = gz.Coupled(gz.State(p, final.state.time, final.state.step),
+                       final.phase.at[idx].set(gz.FREE))
+        e = gz.ejecta(cfg, start, c, gz.gravity_for(cfg), adjoint=adjoint)
+        return e.soft_captured_mass / 1e15, e
+
+    circ = np.sqrt(mu / (R + 300e3))
+    v0 = jnp.asarray([0.992, 0.995, 0.998]) * circ  # launched at apoapsis: periapsis 190-270 km up
+    val, e = jax.jit(soft)(v0)
+    assert np.all(np.asarray(e.klass)[:3] == CAPTURED)
+    assert float(val) > 0
+    t = jnp.asarray([1.0, 0.0, 0.0])
+    jv = float(jax.jit(lambda v: jax.jvp(lambda w: soft(w, diffrax.ForwardMode())[0], (v,),
+                                         (t,))[1])(v0))
+    g = np.asarray(jax.jit(jax.grad(lambda v: soft(v)[0]))(v0))
+    h = 0.1  # m/s: truncation 1e-3 at 2 m/s, 8e-5 at 0.5 m/s, 3e-6 here
+    fd = (float(jax.jit(soft)(v0 + h * t)[0]) - float(jax.jit(soft)(v0 - h * t)[0])) / (2 * h)
+    assert abs(fd) > 1e-3 * float(val)  # the periapsis, hence the weight, moves with the speed
+    np.testing.assert_allclose(jv, fd, rtol=1e-4)  # measured 3e-6
+    np.testing.assert_allclose(g[0], jv, rtol=1e-6)  # measured 1e-15
+
+
 def test_vmap_equals_loop():
     cfg = dataclasses.replace(CFG, mpm_duration=15.0)
     base = cfg.nominal()
