@@ -167,6 +167,36 @@ def test_soft_captured_mass_through_the_flight_stage_matches_finite_differences(
     np.testing.assert_allclose(g[0], jv, rtol=1e-6)  # measured 1e-15
 
 
+def test_surface_launches_under_the_central_force_are_never_captured(outcome):
+    """REFERENCE.md: under a central force any orbit through radius r has periapsis <= r,
+    so debris launched from the surface cannot be captured.  simulate's flight stage with
+    J2 off (a central force), 60 particles made free *at the surface* with random upward
+    velocities of 1-5 km/s: none is classified captured (each re-impacts or escapes), while
+    the same stage captures debris launched 300 km up (the test above)."""
+    R = SI["mars_radius"]
+    cfg = dataclasses.replace(CFG, j2=False, t_end=20000.0)
+    start = gz.initial(cfg.nominal(), cfg)
+    final = outcome.final
+    n = 60
+    rng = np.random.default_rng(1)
+    idx = jnp.arange(n)
+    s = rng.uniform(-100e3, 300e3, n)  # along the track, on the patch
+    x = np.stack([s, rng.uniform(-100e3, 100e3, n), np.zeros(n)], -1)
+    x[:, 2] = np.sqrt(R**2 - x[:, 0] ** 2 - x[:, 1] ** 2) - R + 1.0  # 1 m above the sphere
+    d = rng.normal(size=(n, 3))
+    d[:, 2] = np.abs(d[:, 2]) + 0.1
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    v = d * rng.uniform(1e3, 5e3, n)[:, None]
+    p = final.state.particles
+    p = eqx.tree_at(lambda q: (q.x, q.v), p, (p.x.at[idx].set(x), p.v.at[idx].set(v)))
+    c = gz.Coupled(gz.State(p, final.state.time, final.state.step),
+                   final.phase.at[idx].set(gz.FREE))
+    e = jax.jit(lambda c: gz.ejecta(cfg, start, c, gz.gravity_for(cfg)))(c)
+    klass = np.asarray(e.klass)[:n]
+    assert np.all(klass != CAPTURED), klass
+    assert np.all(np.isin(klass, [1, 2])) and np.sum(klass == 1) > n // 2
+
+
 def test_vmap_equals_loop():
     cfg = dataclasses.replace(CFG, mpm_duration=15.0)
     base = cfg.nominal()
