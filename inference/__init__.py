@@ -8,12 +8,38 @@ module's trench bins.  See the README, "Inference".
 from .ensemble import ensemble, grid, isotropic_angles, random, sharded_map, summary
 from .ensemble import plot as ensemble_plot
 from .ensemble import read as ensemble_read
-from .fit import (FitResult, Transform, as_vector, fit, objective, perturbed_starts, residual_fn,
-                  with_values)
-from .losses import Weights, loss, orbit_residuals, outcome_residuals, profiles, trench_residuals
-from .losses import from_profiles
-from .targets import (DEIMOS, PHOBOS, TARGETS, Moon, OrbitTarget, Target, TrenchTarget, named,
-                      phobos_deimos, scaled, valles_marineris)
+from .fit import (
+                  FitResult,
+                  Transform,
+                  as_vector,
+                  fit,
+                  objective,
+                  perturbed_starts,
+                  residual_fn,
+                  with_values,
+)
+from .losses import (
+                  Weights,
+                  from_profiles,
+                  loss,
+                  orbit_residuals,
+                  outcome_residuals,
+                  profiles,
+                  trench_residuals,
+)
+from .targets import (
+                  DEIMOS,
+                  PHOBOS,
+                  TARGETS,
+                  Moon,
+                  OrbitTarget,
+                  Target,
+                  TrenchTarget,
+                  named,
+                  phobos_deimos,
+                  scaled,
+                  valles_marineris,
+)
 from .uncertainty import Laplace, gauss_newton, landscape, laplace, plot_slice
 
 __all__ = ["ensemble", "ensemble_plot", "ensemble_read", "grid", "isotropic_angles", "random", "sharded_map", "summary",

@@ -33,7 +33,6 @@ from jaxtyping import Array, Float
 
 from .errors import ConfigError
 
-
 _UNIT = 1e9  # [Pa]: the return map's internal stress unit
 
 

@@ -15,14 +15,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_grazing import CFG
 
 import inference as inf
 from inference.fit import Transform, _optimizer
 from jaxmpm import ConfigError, orbits
-from jaxmpm.capture import capture_weight
 from jaxmpm import grazing as gz
+from jaxmpm.capture import capture_weight
 from jaxmpm.constants import SI
-from test_grazing import CFG
 
 TRUTH = np.array([math.radians(10.0), 10e3, CFG.nominal_mass])
 SHORT = dataclasses.replace(CFG, mpm_duration=15.0)  # gradient checks
@@ -321,8 +321,9 @@ def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
 def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
     """A synthetic recovery from the command line: run, fit its trench from 13 deg,
     info, plot; and bad input exits 2 with one line."""
-    from jaxmpm.cli import main
     from test_grazing import SMALL_SETS
+
+    from jaxmpm.cli import main
 
     sets = [a for s in SMALL_SETS if not s.startswith("mpm_duration") for a in ("--set", s)]
     sets += ["--set", "mpm_duration=15"]
