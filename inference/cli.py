@@ -194,7 +194,7 @@ def info_ensemble(path, f) -> int:
     for k in ("trench_length", "trench_max_width", "trench_max_depth", "captured_mass"):
         v = s[k][...]
         print(f"{k + ':':<18} min {v.min():.4g}, median {np.median(v):.4g}, max {v.max():.4g} "
-              f"[{s[k].attrs['unit']}]")
+              f"[{s[k].attrs['units']}]")
     return 0
 
 

@@ -125,9 +125,9 @@ def write(path, xs, res: Summary, cfg):
         f.attrs["config"] = repr(dataclasses.asdict(cfg))
         d = f.create_dataset("params", data=xs)
         d.attrs["columns"] = ["angle", "speed", "mass"]
-        d.attrs["unit"] = "rad, m/s, kg"
+        d.attrs["units"] = "rad, m/s, kg"
         for name, value in res._asdict().items():
-            f.create_dataset(f"summary/{name}", data=np.asarray(value)).attrs["unit"] = UNITS[name]
+            f.create_dataset(f"summary/{name}", data=np.asarray(value)).attrs["units"] = UNITS[name]
 
 
 def read(path) -> tuple[np.ndarray, Summary]:

@@ -90,7 +90,13 @@ def as_vector(p: gz.ImpactParams) -> np.ndarray:
 
 def residual_fn(target: Target, cfg: gz.GrazingConfig, base: gz.ImpactParams,
                 weights: Weights = Weights(), forward_mode: bool = True):
-    """``x -> residuals`` of ``simulate`` at physical parameters ``x`` (angle, speed, mass)."""
+    """``x -> residuals`` of ``simulate`` at physical parameters ``x`` (angle, speed, mass).
+
+    For reverse mode (``forward_mode=False``) a configuration without checkpointing gets
+    the "sqrt" two-level scheme, so that memory does not grow with the number of steps."""
+    if not forward_mode and cfg.checkpoints is None:
+        cfg = dataclasses.replace(cfg, checkpoints="sqrt")
+
     def f(x):
         out = gz.simulate(with_values(base, x), cfg, forward_mode=forward_mode)
         return outcome_residuals(out, cfg, target, weights)
@@ -167,22 +173,22 @@ class _Writer:
         if target.trench is not None:
             g = self.f.create_group("target/trench")
             for k in ("s", "width", "depth"):
-                g.create_dataset(k, data=np.asarray(getattr(target.trench, k))).attrs["unit"] = "m"
+                g.create_dataset(k, data=np.asarray(getattr(target.trench, k))).attrs["units"] = "m"
         if target.orbits is not None:
             g = self.f.create_group("target/orbits")
             g.attrs["elements"] = target.orbits.elements
             g.attrs["mass"] = target.orbits.mass
             g.create_dataset("names", data=[m.name for m in target.orbits.moons])
-            g.create_dataset("a", data=[m.a for m in target.orbits.moons]).attrs["unit"] = "m"
+            g.create_dataset("a", data=[m.a for m in target.orbits.moons]).attrs["units"] = "m"
             g.create_dataset("e", data=[m.e for m in target.orbits.moons])
-            g.create_dataset("i", data=[m.i for m in target.orbits.moons]).attrs["unit"] = "rad"
+            g.create_dataset("i", data=[m.i for m in target.orbits.moons]).attrs["units"] = "rad"
 
     def start(self, k):
         g = self.f.create_group(f"starts/{k}")
         for name, shape in (("x", (3,)), ("grad", (3,)), ("loss", ()), ("u", (3,)),
                             ("time", ())):
             d = g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype="f8")
-            d.attrs["unit"] = {"x": "rad, m/s, kg", "grad": "loss per (rad, m/s, kg)",
+            d.attrs["units"] = {"x": "rad, m/s, kg", "grad": "loss per (rad, m/s, kg)",
                                "loss": "1", "u": "1", "time": "s"}[name]
         self.g = g
 

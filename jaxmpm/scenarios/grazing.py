@@ -57,7 +57,8 @@ def _build(c) -> GrazingSetup:
         height=c["height"], latitude=math.radians(c["latitude"]),
         longitude=math.radians(c["longitude"]), zone_radius=c["zone_radius"],
         mpm_duration=c["mpm_duration"], courant=c["courant"], t_end=c["t_end"],
-        j2=c["j2"], strength=c["strength"], margin_capture=c["capture_margin"], dtype=c["dtype"],
+        j2=c["j2"], strength=c["strength"],
+        checkpoints=None if c["checkpoints"] == "none" else c["checkpoints"], margin_capture=c["capture_margin"], dtype=c["dtype"],
         nominal_angle=math.radians(c["angle"]), nominal_speed=c["speed"],
         nominal_mass=mass, nominal_density=density)
     params = impact_params(math.radians(c["angle"]), c["speed"], mass, density,
@@ -106,6 +107,9 @@ GRAZING = register(Scenario(
                   lambda v: v >= 0),
         Parameter("strength", "drucker-prager", "-", "strength model of all materials "
                   "(elastic: linear elasticity only, as the seed)", choices=STRENGTH_MODELS),
+        Parameter("checkpoints", "none", "-", "reverse-mode checkpointing of the MPM loop "
+                  "(jaxmpm fit --mode reverse uses sqrt when none)",
+                  choices=("none", "sqrt", "all")),
         Parameter("dtype", "float32", "-", "precision of the MPM phase",
                   choices=("float32", "float64")),
         at_least("frames", 12, 1, "-", "particle snapshots of the MPM phase"),
