@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from types import SimpleNamespace
 
 import h5py
 import numpy as np
@@ -39,16 +40,13 @@ def _target(name: str, scale: float, fit_cfg):
 
     from .losses import from_profiles, profiles
 
-    class _T:  # the fields profiles() reads
-        smooth_depth = jnp.asarray(depth)
-        s_centres = jnp.asarray(s)
-
+    trench = SimpleNamespace(smooth_depth=jnp.asarray(depth), s_centres=jnp.asarray(s))
     s_edges, _ = gz.trench_bins(fit_cfg)
     if len(s_edges) - 1 != len(s):
         raise ConfigError(f"TARGET = {name!r}: its trench map has {len(s)} bins along the "
                           f"track, the fit's configuration {len(s_edges) - 1}; use the run's "
                           "patch (--set length=..., spacing=...)")
-    return tg.Target(trench=from_profiles(profiles(_T, fit_cfg), name=os.path.basename(name)),
+    return tg.Target(trench=from_profiles(profiles(trench, fit_cfg), name=os.path.basename(name)),
                      name=os.path.basename(name))
 
 

@@ -257,9 +257,11 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
             f"target {target.trench.name}: length {target.trench.extent() / 1e3:.0f} km does "
             f"not fit the patch (length = {cfg.length / 1e3:.0f} km): raise length, or scale "
             "the target (inference.scaled)")
+    if isinstance(starts, gz.ImpactParams) or all(
+            np.ndim(v) == 0 and not isinstance(v, gz.ImpactParams) for v in starts):
+        starts = [starts]  # one start: ImpactParams or (angle, speed, mass)
     starts = [as_vector(s) if isinstance(s, gz.ImpactParams) else np.asarray(s, float)
-              for s in (starts if isinstance(starts, list | tuple) and not np.isscalar(
-                  starts[0]) else [starts])]
+              for s in starts]
     free = tuple(free)
     if not free or any(n not in NAMES for n in free):
         raise ConfigError(f"free = {free!r} is invalid: must be a non-empty subset of {NAMES}")

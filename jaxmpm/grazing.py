@@ -467,18 +467,24 @@ def trench_bins(cfg: GrazingConfig):
     return p.s_edges[::2], p.w_edges[::2]
 
 
-def _columns(cfg, x, alive, n_patch):
-    """Top altitude of the patch in every surface bin (bins by current position)."""
+def _surface_coordinates(x, n_patch):
+    """Arc along (s) and across (w) the track and altitude of the patch particles [m], in
+    float64 when it is enabled."""
     R = SI["mars_radius"]
-    s_edges, w_edges = trench_bins(cfg)
-    ns, nw = len(s_edges) - 1, len(w_edges) - 1
-    bin_size = float(s_edges[1] - s_edges[0])
     xp = x[:n_patch].astype(jnp.float64) if jax.config.jax_enable_x64 else x[:n_patch]
     r = xp + jnp.asarray([0.0, 0.0, R], xp.dtype)
     rn = jnp.linalg.norm(r, axis=-1)
-    alt = rn - R
     s = R * jnp.arctan2(r[:, 0], r[:, 2])
     w = R * jnp.arcsin(jnp.clip(r[:, 1] / rn, -1, 1))
+    return s, w, rn - R
+
+
+def _columns(cfg, x, alive, n_patch):
+    """Top altitude of the patch in every surface bin (bins by current position)."""
+    s_edges, w_edges = trench_bins(cfg)
+    ns, nw = len(s_edges) - 1, len(w_edges) - 1
+    bin_size = float(s_edges[1] - s_edges[0])
+    s, w, alt = _surface_coordinates(x, n_patch)
     i = jnp.floor((s - s_edges[0]) / bin_size).astype(jnp.int32)
     j = jnp.floor((w - w_edges[0]) / bin_size).astype(jnp.int32)
     ok = alive & (i >= 0) & (i < ns) & (j >= 0) & (j < nw)
@@ -529,7 +535,6 @@ def control_state(cfg: GrazingConfig) -> dict[str, np.ndarray]:
         return pool.submit(run).result()
 
 
-@functools.lru_cache(maxsize=8)
 def control_surface(cfg: GrazingConfig) -> np.ndarray:
     """Top altitude per trench bin of the control run (see :func:`control_state`)."""
     return control_state(cfg)["surface"]
@@ -552,16 +557,10 @@ def smooth_surface(cfg: GrazingConfig, x, phase, n_patch: int):
     ``T log(sum_p K_p exp(alt_p / T) + exp(-thickness / T))`` at temperature ``T`` = half
     the trench threshold (the last term: an empty bin is dug to the bottom of the patch).
     """
-    R = SI["mars_radius"]
     s_edges, w_edges = trench_bins(cfg)
     ns, nw = len(s_edges) - 1, len(w_edges) - 1
     b = float(s_edges[1] - s_edges[0])
-    xp = x[:n_patch].astype(jnp.float64) if jax.config.jax_enable_x64 else x[:n_patch]
-    r = xp + jnp.asarray([0.0, 0.0, R], xp.dtype)
-    rn = jnp.linalg.norm(r, axis=-1)
-    alt = rn - R
-    s = R * jnp.arctan2(r[:, 0], r[:, 2])
-    w = R * jnp.arcsin(jnp.clip(r[:, 1] / rn, -1, 1))
+    s, w, alt = _surface_coordinates(x, n_patch)
     ts, tw = (s - s_edges[0]) / b - 0.5, (w - w_edges[0]) / b - 0.5  # in bin-centre units
     i0 = jax.lax.stop_gradient(jnp.floor(ts + 0.5)).astype(jnp.int32)
     j0 = jax.lax.stop_gradient(jnp.floor(tw + 0.5)).astype(jnp.int32)
@@ -571,7 +570,7 @@ def smooth_surface(cfg: GrazingConfig, x, phase, n_patch: int):
     T = 0.5 * (cfg.trench_threshold or 0.5 * patch(cfg).top_sub)
     ref = jax.lax.stop_gradient(jnp.max(jnp.where(near > 0, alt, -cfg.thickness)))
     e = near * jnp.exp((alt - ref) / T)
-    acc = jnp.zeros(ns * nw + 1, xp.dtype)
+    acc = jnp.zeros(ns * nw + 1, alt.dtype)
     for di in (-1, 0, 1):
         for dj in (-1, 0, 1):
             i, j = i0 + di, j0 + dj
