@@ -120,8 +120,11 @@ def objective(target, cfg, base, transform: Transform, weights: Weights = Weight
 
     def value_and_grad(u):
         if mode == "forward":
-            g, v = jax.jacfwd(lambda u: (value(u), value(u)), has_aux=True)(u)
-            return v, g
+            # one jvp per parameter, vmapped, sharing one primal (what jacfwd does; a
+            # jacfwd returning the value as aux would trace the simulation twice, and XLA
+            # does not merge the two loops: 2x the time, measured)
+            basis = jnp.eye(u.shape[-1], dtype=u.dtype)
+            return jax.vmap(lambda e: jax.jvp(value, (u,), (e,)), out_axes=(None, 0))(basis)
         return jax.value_and_grad(value)(u)
 
     @jax.custom_vjp

@@ -149,13 +149,19 @@ def _divide(p, m, cutoff):
     return p * inv[:, None]
 
 
+# The per-particle contractions below (3x3 by 3x8) are written as broadcast-multiply-sum,
+# not einsum: XLA fuses them into the surrounding loops, while a batched dot_general of
+# such tiny matrices costs, on the CPU, a quarter of the primal step and most of a
+# vmapped forward-mode step (measured at seed scale).
 def _internal_force(p: Particles, dN) -> Float[Array, "n k dim"]:
     sigma = voigt_to_tensor(p.stress, p.dim)  # (n, dim, dim)
-    return -p.volume[:, None, None] * jnp.einsum("pab,pkb->pka", sigma, dN)
+    # f_pka = -V_p sum_b sigma_pab dN_pkb
+    return -p.volume[:, None, None] * jnp.sum(sigma[:, None, :, :] * dN[:, :, None, :], -1)
 
 
 def _update_stress(model: MPM, p: Particles, s, v_nodes) -> Particles:
-    L = jnp.einsum("pka,pkb->pab", g2p(s, v_nodes), s.dN)  # velocity gradient
+    # velocity gradient L_pab = sum_k v_pka dN_pkb
+    L = jnp.sum(g2p(s, v_nodes)[..., :, None] * s.dN[..., None, :], axis=1)
     de = (0.5 * model.dt) * (L + jnp.swapaxes(L, -1, -2))
     stress = p.stress + model.materials.stress_increment(p.material, strain_to_voigt(de))
     if model.strength is not None:

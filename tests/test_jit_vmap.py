@@ -28,7 +28,14 @@ def test_jit_equals_eager(scheme):
         for _ in range(5):
             eager = jaxmpm.step(model, eager)
     jitted = jax.jit(lambda s: _run(model, s, 5))(state)
-    for a, b in zip(jax.tree.leaves(eager), jax.tree.leaves(jitted)):
+    # the disks still fly apart rigidly after 5 steps: their stress is round-off (1e-14 Pa)
+    # and differs between summation orders, so it is compared on the scale of the stresses
+    # the run can make (Young's modulus x 1e-12), every other field to 1e-12 relative
+    E = float(jnp.max(model.materials.youngs_modulus))
+    np.testing.assert_allclose(eager.particles.stress, jitted.particles.stress, rtol=0,
+                               atol=1e-12 * E)
+    for a, b in zip(jax.tree.leaves(eqx.tree_at(lambda s: s.particles.stress, eager, None)),
+                    jax.tree.leaves(eqx.tree_at(lambda s: s.particles.stress, jitted, None))):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-15)
 
 
