@@ -312,7 +312,9 @@ def strength_for(cfg: GrazingConfig, dtype) -> DruckerPrager | None:
     return DruckerPrager(*zip(*(STRENGTH[n] for n in material_names(cfg))), dtype=dtype)
 
 
-def model_for(cfg: GrazingConfig) -> MPM:
+def model_for(cfg: GrazingConfig, jvp: str = "autodiff") -> MPM:
+    """The MPM model of the impact zone (``jvp``: see :class:`jaxmpm.MPM`; ``simulate``
+    uses the fused rule in forward mode)."""
     dtype = jnp.dtype(cfg.dtype)
     R = SI["mars_radius"]
     with jax.ensure_compile_time_eval():
@@ -324,7 +326,7 @@ def model_for(cfg: GrazingConfig) -> MPM:
                boundaries=(ReflectingSphere(centre, R - cfg.thickness, dtype),),
                dt=stable_dt(cfg), mass_cutoff=1e-9 * float(
                    np.min(patch(cfg).volume) * min(MATERIALS[n][2] for n in mats.names)),
-               scheme="musl", checks=True, strength=strength)
+               scheme="musl", checks=True, strength=strength, jvp=jvp)
 
 
 def _geostatic(cfg, x, material, dtype):
@@ -706,7 +708,7 @@ def simulate(params: ImpactParams, cfg: GrazingConfig, forward_mode: bool = Fals
 
     adjoint = diffrax.ForwardMode() if forward_mode else None
     start = initial(params, cfg, adjoint)
-    model = model_for(cfg)
+    model = model_for(cfg, jvp="fused" if forward_mode else "autodiff")
     run = trajectory(lambda c: coupled_step(model, c), n_steps(cfg), budget,
                      checkpoints=None if forward_mode else cfg.checkpoints)
     final, hist = run(start.coupled)

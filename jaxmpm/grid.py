@@ -97,6 +97,25 @@ class Stencil(NamedTuple):
     dN: Float[Array, "n k dim"]  # grad N_ip [1/m]
 
 
+def _factors(grid: Grid, x):
+    """Base cell, one-dimensional factors ``w_d(a_d)`` and their derivatives ``dw_d/dx_d``
+    of every particle at every node of its cell: ``(n, dim)``, ``(n, k, dim)`` twice."""
+    dim = grid.dim
+    offsets = stencil_offsets(dim)  # (k, dim)
+    inv_dx = 1.0 / grid.dx
+    xi = (x - jnp.asarray(grid.origin, x.dtype)) * jnp.asarray(inv_dx, x.dtype)
+    base = jnp.clip(jnp.floor(xi).astype(jnp.int32), 0, jnp.asarray(grid.cells, jnp.int32) - 1)
+    frac = xi - base.astype(x.dtype)  # in [0, 1) inside the grid
+    w1 = jnp.stack([1.0 - frac, frac], axis=-1)  # (n, dim, 2)
+    d1 = jnp.broadcast_to(jnp.asarray([-inv_dx, inv_dx], x.dtype), w1.shape)
+    axes = np.arange(dim)
+    return base, w1[:, axes[None, :], offsets], d1[:, axes[None, :], offsets]
+
+
+def _others(dim, *skip):
+    return [d for d in range(dim) if d not in skip]
+
+
 def stencil(grid: Grid, x: Float[Array, "n dim"]) -> Stencil:
     """Bilinear (2D) / trilinear (3D) shape functions of particles at ``x``.
 
@@ -104,28 +123,27 @@ def stencil(grid: Grid, x: Float[Array, "n dim"]) -> Stencil:
     :meth:`Grid.contains` and stop the run where that matters.
     """
     dim = grid.dim
-    offsets = stencil_offsets(dim)  # (k, dim)
-    inv_dx = 1.0 / grid.dx
-    xi = (x - jnp.asarray(grid.origin, x.dtype)) * jnp.asarray(inv_dx, x.dtype)
-    base = jnp.clip(jnp.floor(xi).astype(jnp.int32), 0, jnp.asarray(grid.cells, jnp.int32) - 1)
-    frac = xi - base.astype(x.dtype)  # in [0, 1) inside the grid
-    # one-dimensional factors: w[..., d, a] and their derivatives
-    w1 = jnp.stack([1.0 - frac, frac], axis=-1)  # (n, dim, 2)
-    d1 = jnp.broadcast_to(jnp.asarray([-inv_dx, inv_dx], x.dtype), w1.shape)
-    axes = np.arange(dim)
-    fac = w1[:, axes[None, :], offsets]  # (n, k, dim): w_d(a_d)
-    dfac = d1[:, axes[None, :], offsets]
+    base, fac, dfac = _factors(grid, x)
     N = jnp.prod(fac, axis=-1)
     # dN/dx_k = dfac_k * prod_{d != k} fac_d  (no division, so it is exact at fac = 0)
-    dN = jnp.stack(
-        [dfac[..., k] * jnp.prod(fac[..., [d for d in range(dim) if d != k]], axis=-1)
-         for k in range(dim)],
-        axis=-1,
-    )
+    dN = jnp.stack([dfac[..., k] * jnp.prod(fac[..., _others(dim, k)], axis=-1)
+                    for k in range(dim)], axis=-1)
     strides = np.cumprod((1,) + grid.shape[:0:-1])[::-1].astype(np.int32)  # C order
-    node = base[:, None, :] + offsets[None]
+    node = base[:, None, :] + stencil_offsets(dim)[None]
     index = jnp.sum(node * strides, axis=-1, dtype=jnp.int32)
     return Stencil(index=index, N=N, dN=dN)
+
+
+def stencil_hessian(grid: Grid, x: Float[Array, "n dim"]) -> Float[Array, "n k dim dim"]:
+    """Second derivatives ``d^2 N_ip / dx_a dx_b`` of the shape functions (within a cell:
+    zero on the diagonal, ``dfac_a dfac_b prod_{d != a, b} fac_d`` off it).  The tangent
+    of the gradients for a displacement ``dx`` is ``H . dx`` (forward mode, :mod:`.forward`)."""
+    dim = grid.dim
+    _, fac, dfac = _factors(grid, x)
+    zero = jnp.zeros_like(fac[..., 0])
+    rows = [jnp.stack([zero if a == b else dfac[..., a] * dfac[..., b] * jnp.prod(
+        fac[..., _others(dim, a, b)], axis=-1) for b in range(dim)], -1) for a in range(dim)]
+    return jnp.stack(rows, -2)
 
 
 def p2g(grid: Grid, s: Stencil, values: Float[Array, "n k c"]) -> Float[Array, "nodes c"]:

@@ -40,6 +40,7 @@ from .plasticity import DruckerPrager
 from .state import Particles, State
 
 SCHEMES = ("musl", "usf")
+JVP_RULES = ("autodiff", "fused")
 #: A Courant number above this is unstable for explicit MPM; runs stop there.
 MAX_COURANT = 1.0
 #: Default nodal-mass cutoff, as a fraction of the smallest particle mass.
@@ -63,9 +64,16 @@ class MPM(eqx.Module):
     scheme: str = eqx.field(static=True, default="musl")
     checks: bool = eqx.field(static=True, default=True)
     strength: DruckerPrager | None = None  # None: linear elastic
+    #: forward-mode rule of :func:`step`: "autodiff" (JAX's own; forward and reverse
+    #: mode), or "fused" (:mod:`jaxmpm.forward`: tangents as extra channels of the
+    #: transfers, MUSL only, forward mode only; for ``jacfwd`` over a few parameters)
+    jvp: str = eqx.field(static=True, default="autodiff")
 
     def __check_init__(self):
         require(self.scheme in SCHEMES, "scheme", self.scheme, f"one of {SCHEMES}")
+        require(self.jvp in JVP_RULES, "jvp", self.jvp, f"one of {JVP_RULES}")
+        require(self.jvp == "autodiff" or self.scheme == "musl", "jvp", self.jvp,
+                "'autodiff' with scheme 'usf' (the fused rule is written for MUSL)")
         require(self.dt > 0 and np.isfinite(self.dt), "dt", self.dt, "a finite number > 0 [s]")
         require(self.mass_cutoff >= 0, "mass_cutoff", self.mass_cutoff, ">= 0 [kg]")
 
@@ -91,7 +99,7 @@ def mpm_model(grid: Grid, materials: LinearElastic, particles: Particles, *,
               body_force: AbstractBodyForce | None = None,
               boundaries: tuple[AbstractBoundary, ...] = (), scheme: str = "musl",
               mass_cutoff: float | None = None, checks: bool = True,
-              strength: DruckerPrager | None = None) -> MPM:
+              strength: DruckerPrager | None = None, jvp: str = "autodiff") -> MPM:
     """Build an :class:`MPM` model for ``particles``, with ``dt`` from the CFL condition.
 
     Args:
@@ -102,6 +110,7 @@ def mpm_model(grid: Grid, materials: LinearElastic, particles: Particles, *,
             material) for elastic-plastic materials; None for linear elasticity.
         mass_cutoff: nodal mass [kg] at or below which a node counts as empty
             (default ``1e-9`` of the smallest particle mass).
+        jvp: "autodiff" or "fused" (see :class:`MPM`).
     """
     require(particles.dim == grid.dim, "particle dimension", particles.dim,
             f"the grid dimension ({grid.dim})")
@@ -128,7 +137,7 @@ def mpm_model(grid: Grid, materials: LinearElastic, particles: Particles, *,
         body_force = UniformBodyForce(jnp.zeros(grid.dim, particles.x.dtype))
     return MPM(grid=grid, materials=materials, body_force=body_force,
                boundaries=tuple(boundaries), dt=float(dt), mass_cutoff=float(mass_cutoff),
-               scheme=scheme, checks=checks, strength=strength)
+               scheme=scheme, checks=checks, strength=strength, jvp=jvp)
 
 
 def _constrain(model: MPM, nodes, p):
@@ -159,15 +168,34 @@ def _internal_force(p: Particles, dN) -> Float[Array, "n k dim"]:
     return -p.volume[:, None, None] * jnp.sum(sigma[:, None, :, :] * dN[:, :, None, :], -1)
 
 
+def _stress_volume(model: MPM, material, L, stress, volume):
+    """Stress and volume after a step with velocity gradient ``L`` (per particle)."""
+    de = (0.5 * model.dt) * (L + jnp.swapaxes(L, -1, -2))
+    stress = stress + model.materials.stress_increment(material, strain_to_voigt(de))
+    if model.strength is not None:
+        stress = model.strength(material, stress)
+    return stress, volume * (1.0 + jnp.trace(de, axis1=-2, axis2=-1))
+
+
 def _update_stress(model: MPM, p: Particles, s, v_nodes) -> Particles:
     # velocity gradient L_pab = sum_k v_pka dN_pkb
     L = jnp.sum(g2p(s, v_nodes)[..., :, None] * s.dN[..., None, :], axis=1)
-    de = (0.5 * model.dt) * (L + jnp.swapaxes(L, -1, -2))
-    stress = p.stress + model.materials.stress_increment(p.material, strain_to_voigt(de))
-    if model.strength is not None:
-        stress = model.strength(p.material, stress)
-    volume = p.volume * (1.0 + jnp.trace(de, axis1=-2, axis2=-1))
+    stress, volume = _stress_volume(model, p.material, L, p.stress, p.volume)
     return eqx.tree_at(lambda q: (q.stress, q.volume), p, (stress, volume))
+
+
+def _grid_update(model: MPM, nodes, m, mom, f):
+    """Nodal acceleration and updated velocity from nodal mass, momentum and force."""
+    f = f + m[:, None] * model.body_force(nodes)
+    v_old = _divide(mom, m, model.mass_cutoff)
+    v_new = _divide(_constrain(model, nodes, mom + model.dt * f), m, model.mass_cutoff)
+    return (v_new - v_old) / model.dt, v_new
+
+
+def _constrain_particles(model: MPM, x, v):
+    for b in model.boundaries:
+        v = b.apply_particles(x, v)
+    return v
 
 
 def _check(model: MPM, p: Particles, active=None) -> Particles:
@@ -197,7 +225,28 @@ def step(model: MPM, state: State, active: Array | None = None) -> State:
     ``active`` (bool, per particle) restricts MPM to the particles that are on the grid:
     the others contribute nothing to it and keep their state (the coupling moves them).
     Without it every particle must stay on the grid (checked).
+
+    With ``model.jvp == "fused"`` forward mode uses :func:`jaxmpm.forward.fused_step`'s
+    rule (same derivative, tangents fused into the transfers); reverse mode is refused.
     """
+    if model.jvp == "fused":
+        from .forward import fused_step
+
+        return fused_step(model, state, active)
+    return _step(model, state, active)
+
+
+def _finish(model: MPM, p: Particles, p0: Particles, active) -> Particles:
+    """Inactive particles keep their state; the in-jit checks."""
+    if active is not None:
+        keep = lambda new, old: jnp.where(active.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+        p = jax.tree.map(keep, p, p0)
+    if model.checks:
+        p = _check(model, p, active)
+    return p
+
+
+def _step(model: MPM, state: State, active: Array | None = None) -> State:
     p0 = p = state.particles
     g, dt, d = model.grid, model.dt, model.dim
     s = stencil(g, p.x)
@@ -218,27 +267,18 @@ def step(model: MPM, state: State, active: Array | None = None) -> State:
             [Nm[..., None], Nm[..., None] * p.v[:, None], _internal_force(p, s.dN)], -1))
         m, mom, f = nodal[:, 0], nodal[:, 1:1 + d], nodal[:, 1 + d:]
 
-    f = f + m[:, None] * model.body_force(nodes)
-    v_old = _divide(mom, m, cut)
-    v_new = _divide(_constrain(model, nodes, mom + dt * f), m, cut)
-    a = (v_new - v_old) / dt
+    a, v_new = _grid_update(model, nodes, m, mom, f)
     # G2P: velocity from nodal acceleration, position from nodal velocity
     av = jnp.sum(s.N[..., None] * g2p(s, jnp.concatenate([a, v_new], -1)), axis=1)
     v = p.v + dt * av[:, :d]
     x = p.x + dt * av[:, d:]
-    for b in model.boundaries:
-        v = b.apply_particles(x, v)
+    v = _constrain_particles(model, x, v)
 
     if model.scheme == "musl":
         mom = p2g(g, s, Nm[..., None] * v[:, None])
         p = _update_stress(model, p, s, _divide(_constrain(model, nodes, mom), m, cut))
 
-    p = eqx.tree_at(lambda q: (q.x, q.v), p, (x, v))
-    if active is not None:
-        keep = lambda new, old: jnp.where(active.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
-        p = jax.tree.map(keep, p, p0)
-    if model.checks:
-        p = _check(model, p, active)
+    p = _finish(model, eqx.tree_at(lambda q: (q.x, q.v), p, (x, v)), p0, active)
     return State(particles=p, time=state.time + dt, step=state.step + 1)
 
 

@@ -1,0 +1,207 @@
+"""Forward mode through the MPM step with the tangents riding in the transfers' channels.
+
+``jax.jvp`` of :func:`jaxmpm.step` is exact, but ``jacfwd`` over ``k`` parameters vmaps
+it over ``k`` tangents, and the batching puts the tangent axis in front of every
+particle-node array: each scatter becomes ``k`` strided scatters and the gathers,
+products and sums around them stop fusing.  At seed scale that made 3 tangents cost 4.4x
+to 5.6x the primal step on the CPU (measured, ``benchmarks/RESULTS.md``), where one
+tangent costs about 1x.
+
+Here :func:`step` gets a ``jax.custom_jvp`` whose tangent-linear step is written out for
+the particle-grid transfers, the one part whose cost is per index rather than per value:
+the primal and every tangent of a particle-node quantity go through **one** scatter and
+**one** gather as extra channels (``c (1 + k)`` channels; the stencil's indices and
+weights are computed once), with the tangent axis last.  Under ``vmap`` over the
+tangents (``jacfwd``) a ``jax.custom_batching.custom_vmap`` rule moves the tangent axis
+last and back.  The per-node and per-particle pieces (boundary conditions, nodal
+divisions, stress update and return map) take their tangents from ``jax.jvp`` of the same
+functions the primal step calls, so there is one definition of the physics.
+
+Tangents of the shape functions for a displacement ``dx`` (trilinear, within a cell):
+``dN_ip = grad N_ip . dx_p`` and ``d grad N_ip = H_ip dx_p`` with ``H`` the second
+derivatives (:func:`jaxmpm.grid.stencil_hessian`).
+
+Forward mode only: reverse mode through this rule is not possible (``custom_vmap`` has no
+transpose); use ``MPM(jvp="autodiff")`` (the default) for ``grad``.  Equal to
+``jax.jvp`` of the autodiff step to round-off (``tests/test_forward.py``).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.custom_batching import custom_vmap
+from jax.custom_derivatives import SymbolicZero
+
+from .errors import ConfigError
+from .grid import g2p, p2g, stencil, stencil_hessian
+from .materials import voigt_to_tensor
+from .state import Particles, State
+
+
+def fused_step(model, state: State, active=None) -> State:
+    """:func:`jaxmpm.step` with the fused forward-mode rule (``model.jvp == "fused"``)."""
+    arrays, static = eqx.partition(model, eqx.is_array)
+    return _fused(static, arrays, state, active)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _fused(static, arrays, state, active):
+    from .mpm import _step
+
+    return _step(eqx.combine(arrays, static), state, active)
+
+
+_FIELDS = ("x", "v", "mass", "volume", "stress")
+
+
+def _instantiate(t):
+    return jnp.zeros(t.shape, t.dtype) if isinstance(t, SymbolicZero) else t
+
+
+def _fused_jvp(static, primals, tangents):
+    arrays, state, active = primals
+    if not all(isinstance(t, SymbolicZero) for t in
+               jax.tree.leaves(tangents[0], is_leaf=lambda t: isinstance(t, SymbolicZero))):
+        raise ConfigError("jvp = 'fused' differentiates the MPM step with respect to the state "
+                          "only; for derivatives with respect to the model's parameters "
+                          "(materials, body force, boundaries) use jvp = 'autodiff'")
+    dp = tangents[1].particles
+    t = tuple(_instantiate(getattr(dp, f)) for f in _FIELDS)
+
+    # the model's arrays are arguments, not a closure: custom_vmap does not close over tracers
+    @custom_vmap
+    def tangent_step(arrays, state, active, t):
+        model = eqx.combine(arrays, static)
+        new, dt = _dual(model, state, active, tuple(a[..., None] for a in t))
+        return new, tuple(a[..., 0] for a in dt)
+
+    @tangent_step.def_vmap
+    def rule(axis_size, in_batched, arrays, state, active, t):
+        ar_b, st_b, act_b, t_b = in_batched
+        if any(jax.tree.leaves((ar_b, st_b, act_b))):
+            # the primal itself is batched (an ensemble of derivatives): one member at a time
+            axes = jax.tree.map(lambda b: 0 if b else None, (ar_b, st_b, act_b, t_b))
+            out = jax.vmap(tangent_step.fun, in_axes=axes)(arrays, state, active, t)
+            return out, jax.tree.map(lambda _: True, out)
+        last = tuple(jnp.moveaxis(a, 0, -1) if b else
+                     jnp.broadcast_to(a[..., None], a.shape + (axis_size,))
+                     for a, b in zip(t, t_b))
+        new, dt = _dual(eqx.combine(arrays, static), state, active, last)
+        return (new, tuple(jnp.moveaxis(a, -1, 0) for a in dt)), (
+            jax.tree.map(lambda _: False, new), tuple(True for _ in dt))
+
+    new, dt = tangent_step(arrays, state, active, t)
+    zero = lambda a: np.zeros(np.shape(a), jax.dtypes.float0)
+    dparts = Particles(**dict(zip(_FIELDS, dt)), material=zero(new.particles.material))
+    return new, State(particles=dparts, time=_instantiate(tangents[1].time), step=zero(new.step))
+
+
+_fused.defjvp(_fused_jvp, symbolic_zeros=True)
+
+
+def _jvp_last(f, primals, tangents):
+    """``f(*primals)`` and its tangents, for tangents with a trailing batch axis."""
+    return jax.vmap(lambda *t: jax.jvp(f, primals, t), in_axes=-1, out_axes=(None, -1))(
+        *tangents)
+
+
+def _materialise(step, *a):
+    """Compute ``a`` once, here.  Without this XLA fuses the nodal update (divisions, the
+    sphere's normals) into the gather that reads it, recomputed for every particle-node
+    read and channel, and the weight tangents into every channel of the P2G values: 2x
+    the cost of the transfers at seed scale (measured).  A conditional is a fusion
+    boundary on every backend (``optimization_barrier`` is dropped before fusion on the
+    CPU); its predicate (``step >= 0``) always holds, but the compiler cannot know it, and
+    the other branch would give NaN, which the step's checks stop."""
+    out = jax.lax.cond(step >= 0, lambda: a, lambda: tuple(jnp.full_like(x, jnp.nan) for x in a))
+    return out[0] if len(a) == 1 else out
+
+
+def _pack(primal, tangent):
+    """``(..., c)`` and ``(..., c, k)`` -> ``(..., c (1 + k))``: one transfer for both."""
+    both = jnp.concatenate([primal[..., None], tangent], -1)
+    return both.reshape(both.shape[:-2] + (-1,))
+
+
+def _unpack(a, c):
+    a = a.reshape(a.shape[:-1] + (c, -1))
+    return a[..., 0], a[..., 1:]
+
+
+def _dual(model, state: State, active, t):
+    """One MUSL step and its tangent-linear step; tangents ``t`` (x, v, mass, volume,
+    stress) carry a trailing axis of ``k`` directions."""
+    from .mpm import _constrain, _constrain_particles, _divide, _finish, _grid_update, \
+        _stress_volume
+
+    dx, dv, dm, dV, dS = t
+    p = state.particles
+    g, dt, d = model.grid, model.dt, model.dim
+    s = stencil(g, p.x)
+    H = stencil_hessian(g, p.x)
+    if active is not None:
+        on = active[:, None]
+        s = s._replace(N=jnp.where(on, s.N, 0.0), dN=jnp.where(on[..., None], s.dN, 0.0))
+        H = jnp.where(on[..., None, None], H, 0.0)
+    N, G = s.N, s.dN  # (n, k), (n, k, d)
+    Nt = jnp.sum(G[..., None] * dx[:, None], axis=2)  # (n, k, K)
+    Gt = jnp.sum(H[..., None] * dx[:, None, None], axis=3)  # (n, k, d, K)
+    N, G, Nt, Gt = _materialise(state.step, N, G, Nt, Gt)
+    nodes = g.node_positions(p.x.dtype).reshape(-1, d)
+
+    # P2G: mass, momentum and internal force with their tangents, one scatter
+    m_p, v_p, V = p.mass, p.v, p.volume
+    sig = voigt_to_tensor(p.stress, d)  # (n, d, d)
+    dsig = jnp.moveaxis(voigt_to_tensor(jnp.moveaxis(dS, -1, 1), d), 1, -1)  # (n, d, d, K)
+    Nm = N * m_p[:, None]
+    Nm_t = Nt * m_p[:, None, None] + N[..., None] * dm[:, None]
+    sG = jnp.sum(sig[:, None] * G[:, :, None, :], -1)  # (n, k, d): sigma . grad N
+    f = -V[:, None, None] * sG
+    f_t = -(dV[:, None, None] * sG[..., None]
+            + V[:, None, None, None] * (jnp.sum(dsig[:, None] * G[:, :, None, :, None], 3)
+                                        + jnp.sum(sig[:, None, :, :, None] * Gt[:, :, None], 3)))
+    mv = Nm[..., None] * v_p[:, None]
+    mv_t = Nm_t[:, :, None] * v_p[:, None, :, None] + Nm[..., None, None] * dv[:, None]
+    vals = _pack(jnp.concatenate([Nm[..., None], mv, f], -1),
+                 jnp.concatenate([Nm_t[:, :, None], mv_t, f_t], 2))
+    nodal, nodal_t = _unpack(p2g(g, s, vals), 1 + 2 * d)
+    m, mom, fn = nodal[:, 0], nodal[:, 1:1 + d], nodal[:, 1 + d:]
+    m_t, mom_t, fn_t = nodal_t[:, 0], nodal_t[:, 1:1 + d], nodal_t[:, 1 + d:]
+
+    # grid update (autodiff of the same function), G2P with the tangents in one gather
+    (a, v_new), (a_t, v_new_t) = _jvp_last(
+        lambda m, mom, f: _grid_update(model, nodes, m, mom, f), (m, mom, fn), (m_t, mom_t, fn_t))
+    gp, gt = _unpack(g2p(s, _materialise(state.step, _pack(jnp.concatenate([a, v_new], -1),
+                                               jnp.concatenate([a_t, v_new_t], 1)))), 2 * d)
+    av = jnp.sum(N[..., None] * gp, axis=1)
+    av_t = jnp.sum(Nt[:, :, None] * gp[..., None] + N[..., None, None] * gt, axis=1)
+    x, x_t = p.x + dt * av[:, d:], dx + dt * av_t[:, d:]
+    v, v_t = _jvp_last(lambda x, v: _constrain_particles(model, x, v),
+                       (x, p.v + dt * av[:, :d]), (x_t, dv + dt * av_t[:, :d]))
+
+    # MUSL: momentum remapped from the updated particle velocities (weights at x^n)
+    mv2 = Nm[..., None] * v[:, None]
+    mv2_t = Nm_t[:, :, None] * v[:, None, :, None] + Nm[..., None, None] * v_t[:, None]
+    mom2, mom2_t = _unpack(p2g(g, s, _pack(mv2, mv2_t)), d)
+    vn, vn_t = _jvp_last(lambda mom, m: _divide(_constrain(model, nodes, mom), m,
+                                                model.mass_cutoff), (mom2, m), (mom2_t, m_t))
+    gv, gv_t = _unpack(g2p(s, _materialise(state.step, _pack(vn, vn_t))), d)  # (n, k, d), (n, k, d, K)
+    L = jnp.sum(gv[..., :, None] * G[..., None, :], axis=1)
+    L_t = jnp.sum(gv_t[:, :, :, None] * G[:, :, None, :, None]
+                  + gv[..., None, None] * Gt[:, :, None], axis=1)
+    (stress, volume), (stress_t, volume_t) = _jvp_last(
+        lambda L, s, V: _stress_volume(model, p.material, L, s, V), (L, p.stress, V),
+        (L_t, dS, dV))
+
+    new = Particles(x=x, v=v, mass=m_p, volume=volume, stress=stress, material=p.material)
+    tangent = (x_t, v_t, dm, volume_t, stress_t)
+    if active is not None:
+        keep = lambda a, b: jnp.where(active.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+        tangent = tuple(keep(a, b) for a, b in zip(tangent, t))
+    new = _finish(model, new, p, active)
+    return State(particles=new, time=state.time + dt, step=state.step + 1), tangent

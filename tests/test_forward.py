@@ -1,0 +1,150 @@
+"""The fused forward-mode rule of the MPM step (``MPM(jvp="fused")``, jaxmpm.forward) gives
+the same derivative as JAX's own forward mode through the same step.
+
+The state is the reduced grazing impact a few steps after contact (impactor in the patch,
+plastic yield, the reflecting sphere, point-mass gravity, inactive particles), in
+float64, with random tangents on every differentiable field.  Both rules linearise the
+same arithmetic, so they agree to round-off: asserted to 1e-10 relative to each field's
+largest tangent (measured 1e-16 .. 2e-15 for one step; dropping the shape functions'
+second-derivative term, for instance, gives 1e-4 .. 0.8).
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmpm import grazing as gz
+from jaxmpm import mpm as M
+from jaxmpm.loop import repeated
+
+from test_grazing import CFG
+
+FIELDS = ("x", "v", "mass", "volume", "stress")
+
+
+@pytest.fixture(scope="module")
+def case():
+    start = gz.initial(CFG.nominal(), CFG)
+    model = gz.model_for(CFG)
+    # into the impact: contact and yield
+    c = jax.jit(repeated(lambda c: gz.coupled_step(model, c), 40))(start.coupled)
+    p = c.state.particles
+    # every 7th particle inactive (as if off the grid), so that the mask is exercised
+    on = model.grid.contains(p.x) & (c.phase != gz.LANDED) & (jnp.arange(p.x.shape[0]) % 7 > 0)
+    assert gz.n_steps(CFG) > 40
+    fused = dataclasses.replace(model, jvp="fused")
+    rng = np.random.default_rng(0)
+    scale = {f: float(jnp.std(getattr(p, f))) + 1.0 for f in FIELDS}
+    tangents = [tuple(jnp.asarray(1e-3 * scale[f] * rng.standard_normal(getattr(p, f).shape))
+                      for f in FIELDS) for _ in range(3)]
+    return model, fused, c.state, on, tangents
+
+
+def _fn(model, state, active, n=1):
+    def f(leaves):
+        p = state.particles
+        parts = p.__class__(**dict(zip(FIELDS, leaves)), material=p.material)
+        st = repeated(lambda s: M.step(model, s, active=active), n)(
+            state.__class__(parts, state.time, state.step))
+        return tuple(getattr(st.particles, k) for k in FIELDS)
+    return f
+
+
+def _primals(state):
+    return tuple(getattr(state.particles, f) for f in FIELDS)
+
+
+def _close(a, b, rtol=1e-10):
+    for name, x, y in zip(FIELDS, a, b):
+        x, y = np.asarray(x), np.asarray(y)
+        scale = max(np.max(np.abs(y)), 1e-300)
+        err = np.max(np.abs(x - y)) / scale
+        assert err < rtol, f"{name}: relative error {err:.2e}"
+
+
+@pytest.mark.parametrize("steps", [1, 5])
+def test_fused_jvp_equals_autodiff(case, steps):
+    model, fused, state, on, tangents = case
+    x0 = _primals(state)
+    pa, ta = jax.jit(lambda t: jax.jvp(_fn(model, state, on, steps), (x0,), (t,)))(tangents[0])
+    pf, tf = jax.jit(lambda t: jax.jvp(_fn(fused, state, on, steps), (x0,), (t,)))(tangents[0])
+    _close(pf, pa, 1e-12)  # the primal
+    _close(tf, ta)
+
+
+def test_fused_jvp_without_active_mask(case):
+    model, fused, state, on, tangents = case
+    # every particle active: take the on-grid ones only, so none leaves the grid
+    idx = np.flatnonzero(np.asarray(on))
+    sub = jax.tree.map(lambda a: a[idx] if np.ndim(a) and a.shape[0] == on.shape[0] else a,
+                       state)
+    t = tuple(a[idx] for a in tangents[1])
+    x0 = _primals(sub)
+    _, ta = jax.jvp(_fn(model, sub, None), (x0,), (t,))
+    _, tf = jax.jvp(_fn(fused, sub, None), (x0,), (t,))
+    _close(tf, ta)
+
+
+def test_vmapped_fused_jvp_equals_a_loop(case):
+    """jacfwd's vmap over tangents goes through the custom_vmap rule (tangent axis last)."""
+    model, fused, state, on, tangents = case
+    x0 = _primals(state)
+    stacked = tuple(jnp.stack(ts) for ts in zip(*tangents))
+    f = _fn(fused, state, on, 3)
+    p, tb = jax.jit(jax.vmap(lambda t: jax.jvp(f, (x0,), (t,)), out_axes=(None, 0)))(stacked)
+    for i, t in enumerate(tangents):
+        _, ta = jax.jvp(_fn(model, state, on, 3), (x0,), (t,))
+        _close(tuple(a[i] for a in tb), ta)
+
+
+def test_fused_jvp_batched_over_states(case):
+    """An ensemble of derivatives (primal batched too) takes the rule's fallback."""
+    model, fused, state, on, tangents = case
+    x0 = _primals(state)
+    shifts = jnp.asarray([0.0, 1.0, -2.0])
+
+    def one(model, shift, t):
+        xs = (x0[0], x0[1] * (1 + 1e-3 * shift)) + x0[2:]
+        return jax.jvp(_fn(model, state, on, 2), (xs,), (t,))[1]
+
+    t = tangents[2]
+    batched = jax.jit(jax.vmap(lambda s: one(fused, s, t)))(shifts)
+    for i, sh in enumerate(shifts):
+        _close(tuple(a[i] for a in batched), one(model, sh, t))
+
+
+def test_fused_primal_is_the_step(case):
+    model, fused, state, on, _ = case
+    a = M.step(model, state, active=on)
+    b = M.step(fused, state, active=on)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_fused_rule_is_musl_only():
+    model = gz.model_for(CFG)
+    with pytest.raises(ValueError, match="jvp"):
+        dataclasses.replace(model, jvp="fused", scheme="usf")
+    with pytest.raises(ValueError, match="jvp"):
+        dataclasses.replace(model, jvp="reverse")
+
+
+def test_fused_rule_refuses_model_parameter_tangents(case):
+    """Material constants are not differentiated by the fused rule: asking is an error,
+    not a silently dropped tangent."""
+    import equinox as eqx
+
+    from jaxmpm.errors import ConfigError
+
+    model, fused, state, on, _ = case
+
+    def f(E):
+        m = eqx.tree_at(lambda q: q.materials.youngs_modulus, fused, E)
+        return M.step(m, state, active=on).particles.x
+
+    E = fused.materials.youngs_modulus
+    with pytest.raises(ConfigError, match="jvp = 'autodiff'"):
+        jax.jvp(f, (E,), (E,))
