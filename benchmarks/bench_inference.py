@@ -11,9 +11,10 @@ Valles + Phobos/Deimos loss:
   checkpointing (target <= 4x and bounded memory).  Memory is XLA's own account of the
   compiled program (``memory_analysis``: arguments + outputs + temporaries), which is what
   the derivative adds; peak RSS of the process is also recorded.
-* ensemble: ``inference.ensemble`` of 8 members against one run, on one device and
-  sharded over 2 CPU devices (``--xla_force_host_platform_device_count=2``, its own
-  process; target <= 6x one run).
+* ensemble: ``inference.ensemble`` of 8 members against one run: on one device vmapped
+  and one member after another (``chunk=1``, the CPU default), and split over 2 CPU
+  devices (``--xla_force_host_platform_device_count=2``), each in its own process
+  (target <= 6x one run; compare with the one run of the one-device process).
 * gradient norm against the simulated horizon (MPM duration) at a coarse spacing, to show
   where gradients stop being informative.
 
@@ -113,7 +114,7 @@ def horizon(spacing: float, durations) -> list[dict]:
     return rows
 
 
-def ensemble(spacing: float, members: int) -> dict:
+def ensemble(spacing: float, members: int, chunk) -> dict:
     import jax
     import numpy as np
 
@@ -128,11 +129,12 @@ def ensemble(spacing: float, members: int) -> dict:
     t_one = _timed(one, x0, repeats=1)
     xs = np.stack([x0 * np.array([1 + 0.02 * k, 1 - 0.01 * k, 1 + 0.05 * k])
                    for k in range(members)])
-    inf.ensemble(xs, cfg, setup.params)  # compile
+    inf.ensemble(xs, cfg, setup.params, chunk=chunk)  # compile
     t = time.perf_counter()
-    inf.ensemble(xs, cfg, setup.params)
+    inf.ensemble(xs, cfg, setup.params, chunk=chunk)
     t_ens = time.perf_counter() - t
     return {"what": f"ensemble of {members}", "devices": jax.device_count(),
+            "chunk": "vmap" if chunk is None else chunk,
             "spacing_m": spacing, "one_run_s": round(t_one, 2), "ensemble_s": round(t_ens, 2),
             "ratio": round(t_ens / t_one, 2),
             "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
@@ -147,10 +149,12 @@ def main():
     ap.add_argument("--durations", type=float, nargs="*", default=[50.0, 150.0, 300.0, 600.0])
     ap.add_argument("--only", choices=("derivatives", "ensemble", "horizon"))
     ap.add_argument("--child-ensemble", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--chunk", default="1", help=argparse.SUPPRESS)
     ap.add_argument("--out")
     args = ap.parse_args()
     if args.child_ensemble:
-        print(json.dumps(ensemble(args.spacing, args.members)))
+        chunk = None if args.chunk == "vmap" else int(args.chunk)
+        print(json.dumps(ensemble(args.spacing, args.members, chunk)))
         return
     rows = []
 
@@ -165,10 +169,11 @@ def main():
         for r in derivatives(args.spacing, args.repeats):
             emit(r)
     if args.only in (None, "ensemble"):
-        for devices in (1, 2):
+        for devices, chunk in ((1, "vmap"), (1, "1"), (2, "1")):
             env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
             p = subprocess.run([sys.executable, __file__, "--child-ensemble", "--spacing",
-                                str(args.spacing), "--members", str(args.members)],
+                                str(args.spacing), "--members", str(args.members),
+                                "--chunk", chunk],
                                capture_output=True, text=True, env=env)
             if p.returncode:
                 sys.exit(p.stderr[-3000:])

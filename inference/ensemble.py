@@ -1,12 +1,16 @@
-"""Ensembles: ``vmap`` of ``simulate`` over a batch of parameters, sharded across devices.
+"""Ensembles: ``simulate`` over a batch of parameters, split across devices.
 
-The batch axis is laid out over every local device with ``jax.sharding`` (a 1-D mesh
-named ``"batch"``; the batch is padded to a multiple of the device count by repeating its
-last member, and the padding dropped from the results); one jit compiles the vmapped
-simulation and XLA runs each device's slice there.  On one device this is a plain
-``jit(vmap(...))``.  To use several CPU cores as devices, set
+The batch is split evenly over every local device (``jax.shard_map`` over a 1-D mesh
+named ``"batch"``; padded to a multiple of the device count by repeating its last member,
+the padding dropped from the results); one jit compiles it.  Each device runs its share
+``chunk`` members at a time (``jax.lax.map``; within a chunk, ``vmap``): on CPUs one at a
+time, since one simulation already keeps the cores busy and a vmapped batch of adaptive
+solves steps until its slowest member is done; on accelerators the whole share vmapped.
+To use several CPU cores as devices, set
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (or ``jax_num_cpu_devices``) before
-JAX starts.  Multi-host: ``python -m inference.multihost`` (``jax.distributed``).
+JAX starts: two simulations then overlap their serial parts (8 members on 2 cores: 5.5x
+one run, against 7.5x on one device; ``benchmarks/RESULTS.md``).  Multi-host:
+``python -m inference.multihost`` (``jax.distributed``).
 
 Samplers: :func:`grid` (a Cartesian product), :func:`random` (uniform speed, log-uniform
 mass, angles from :func:`isotropic_angles`: for an isotropic flux of impactors onto a
@@ -17,9 +21,11 @@ plane the impact angle from the horizontal has ``P(theta < theta0) = sin^2 theta
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
+import equinox as eqx
 import h5py
 import jax
 import jax.numpy as jnp
@@ -82,27 +88,62 @@ def summary(out) -> Summary:
                    jnp.sum(e.klass == CAPTURED))
 
 
-def sharded_map(fn, xs: np.ndarray, devices=None):
-    """``jit(vmap(fn))(xs)`` with the leading axis of ``xs`` sharded over ``devices``
-    (default: all local devices).  Returns host arrays, padding dropped."""
+def sharded_map(fn, xs: np.ndarray, devices=None, chunk: int | str | None = "auto"):
+    """``fn`` over the rows of ``xs``, the rows split evenly over ``devices`` (default: all
+    local devices; padded to a multiple of their number) with ``jax.shard_map``.  Returns
+    host arrays, padding dropped.
+
+    ``chunk``: how many rows each device runs at once (``vmap`` within a chunk, chunks one
+    after another: ``jax.lax.map(batch_size=chunk)``); None vmaps a device's whole share.
+    "auto": 1 on CPUs, where one simulation already keeps the cores busy and a vmapped
+    batch of adaptive solves steps until its slowest member is done (8 members on 2 cores:
+    vmapped 9.9x one run, one after another 7.5x; over 2 host devices 5.5x, measured), the
+    whole share on accelerators.
+    """
     devices = list(devices or jax.local_devices())
     xs = np.asarray(xs)
     n, k = xs.shape[0], len(devices)
     if n == 0:
         raise ConfigError("batch = [] is invalid: give at least one parameter set")
+    if chunk == "auto":
+        chunk = 1 if all(d.platform == "cpu" for d in devices) else None
+    if not (chunk is None or (isinstance(chunk, int) and chunk >= 1)):
+        raise ConfigError(f"chunk = {chunk!r} is invalid: must be an int >= 1, None or 'auto'")
     pad = (-n) % k
     xp = np.concatenate([xs, np.repeat(xs[-1:], pad, 0)]) if pad else xs
-    mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
-    sh = NamedSharding(mesh, PartitionSpec("batch"))
-    f = jax.jit(jax.vmap(fn), in_shardings=sh, out_shardings=sh)
-    out = f(jax.device_put(jnp.asarray(xp), sh))
+    share = xp.shape[0] // k
+    f, sharding = _compiled(fn, tuple(devices), min(chunk or share, share))
+    out = f(jax.device_put(jnp.asarray(xp), sharding))
     return jax.tree.map(lambda a: np.asarray(a)[:n], out)
 
 
+@functools.lru_cache(maxsize=16)
+def _compiled(fn, devices: tuple, batch_size: int):
+    """The jitted, sharded map (cached: a repeated ensemble does not compile again)."""
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
+    spec = PartitionSpec("batch")
+    local = functools.partial(jax.lax.map, fn, batch_size=batch_size)
+    # check_vma off: the simulation's loops carry values that are not per-device typed
+    f = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
+    return f, NamedSharding(mesh, spec)
+
+
+@functools.lru_cache(maxsize=16)
+def _member(cfg: gz.GrazingConfig, density: float, azimuth: float):
+    """``x -> summary(simulate(...))`` for one configuration (one function object per
+    configuration, so that :func:`_compiled` finds it again)."""
+    nominal = cfg.nominal()
+    base = eqx.tree_at(lambda q: (q.density, q.azimuth), nominal,
+                       (jnp.asarray(density, nominal.density.dtype),
+                        jnp.asarray(azimuth, nominal.azimuth.dtype)))
+    return lambda x: summary(gz.simulate(with_values(base, x), cfg))
+
+
 def ensemble(xs, cfg: gz.GrazingConfig, base: gz.ImpactParams | None = None, *,
-             devices=None, out: str | None = None) -> Summary:
+             devices=None, out: str | None = None, chunk: int | str | None = "auto") -> Summary:
     """:class:`Summary` of ``simulate`` for each row (angle [rad], speed [m/s], mass [kg])
-    of ``xs``, sharded across ``devices``; written to ``out`` (HDF5) if given."""
+    of ``xs``, split across ``devices`` (``chunk``: see :func:`sharded_map`); written to
+    ``out`` (HDF5) if given."""
     xs = np.atleast_2d(np.asarray(xs, float))
     if xs.shape[-1] != 3:
         raise ConfigError(f"batch shape = {xs.shape} is invalid: must be (n, 3) rows of "
@@ -113,7 +154,8 @@ def ensemble(xs, cfg: gz.GrazingConfig, base: gz.ImpactParams | None = None, *,
         raise ConfigError(f"batch row {i} = {xs[i].tolist()} is invalid: angle must be in "
                           "(0, pi/2] rad, speed > 0 m/s, mass > 0 kg")
     base = base if base is not None else cfg.nominal()
-    res = sharded_map(lambda x: summary(gz.simulate(with_values(base, x), cfg)), xs, devices)
+    fn = _member(cfg, float(base.density), float(base.azimuth))
+    res = sharded_map(fn, xs, devices, chunk)
     if out:
         write(out, xs, res, cfg)
     return res

@@ -276,6 +276,8 @@ def test_isotropic_angles_follow_sin_squared():
 
 
 def test_ensemble_refuses_bad_rows():
+    with pytest.raises(ConfigError, match="chunk = 0"):
+        inf.ensemble([TRUTH], CFG, chunk=0)
     with pytest.raises(ConfigError, match="batch row 1"):
         inf.ensemble([TRUTH, [2.0, 1e4, 1e18]], CFG)
     with pytest.raises(ConfigError, match="batch shape"):
@@ -292,10 +294,11 @@ from test_grazing import CFG
 from jaxmpm import grazing as gz
 cfg = dataclasses.replace(CFG, mpm_duration=15.0)
 xs = np.array([[math.radians(a), v, CFG.nominal_mass] for a, v in ((10, 9e3), (30, 1e4), (60, 11e3))])
-res = inf.ensemble(xs, cfg, out={out!r})
+res = inf.ensemble(xs, cfg, out={out!r})  # one member after another on each device
+vm = inf.ensemble(xs, cfg, chunk=None)  # each device's share vmapped
 one = [float(gz.simulate(inf.with_values(cfg.nominal(), x), cfg).trench.volume) for x in xs]
 print(json.dumps({{"devices": jax.device_count(), "batched": res.trench_volume.tolist(),
-                  "loop": one}}))
+                  "vmapped": vm.trench_volume.tolist(), "loop": one}}))
 """
 
 
@@ -311,6 +314,7 @@ def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
     assert r["devices"] == 2
     # batching reorders float64 reductions: 1e-10 measured (test_grazing: vmap == loop)
     np.testing.assert_allclose(r["batched"], r["loop"], rtol=1e-8)
+    np.testing.assert_allclose(r["vmapped"], r["loop"], rtol=1e-8)
     xs, summ = inf.ensemble_read(str(out))
     assert xs.shape == (3, 3) and summ.trench_volume.shape == (3,)
     files = inf.ensemble_plot(xs, summ, tmp_path / "plots")
