@@ -8,8 +8,8 @@ time, since one simulation already keeps the cores busy and a vmapped batch of a
 solves steps until its slowest member is done; on accelerators the whole share vmapped.
 To use several CPU cores as devices, set
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (or ``jax_num_cpu_devices``) before
-JAX starts: two simulations then overlap their serial parts (8 members on 2 cores: 5.5x
-one run, against 7.5x on one device; ``benchmarks/RESULTS.md``).  Multi-host:
+JAX starts: two simulations then overlap their serial parts (8 members on 2 cores:
+5.5-5.9x one run, against 8x on one device; ``benchmarks/RESULTS.md``).  Multi-host:
 ``python -m inference.multihost`` (``jax.distributed``).
 
 Samplers: :func:`grid` (a Cartesian product), :func:`random` (uniform speed, log-uniform
@@ -97,8 +97,8 @@ def sharded_map(fn, xs: np.ndarray, devices=None, chunk: int | str | None = "aut
     after another: ``jax.lax.map(batch_size=chunk)``); None vmaps a device's whole share.
     "auto": 1 on CPUs, where one simulation already keeps the cores busy and a vmapped
     batch of adaptive solves steps until its slowest member is done (8 members on 2 cores:
-    vmapped 9.9x one run, one after another 7.5x; over 2 host devices 5.5x, measured), the
-    whole share on accelerators.
+    vmapped 8-9x one run, one after another 7.5-8x; over 2 host devices 5.5-5.9x,
+    measured), the whole share on accelerators.
     """
     devices = list(devices or jax.local_devices())
     xs = np.asarray(xs)
