@@ -22,20 +22,17 @@ def _run(model, state, n=15):
 @pytest.mark.parametrize("scheme", ["musl", "usf"])
 def test_jit_equals_eager(scheme):
     setup = S.get("disks").build(cells=8, scheme=scheme)
-    model, state = setup.model, setup.state
+    model = setup.model
+    # from the disks in contact (step 80: stresses of 0.2-0.5 E), so that every compared
+    # field is physical; before contact the stress is round-off (1e-14 Pa) and its digits
+    # depend on the summation order
+    state = jax.jit(lambda s: _run(model, s, 80))(setup.state)
     eager = state
     with jax.disable_jit():
         for _ in range(5):
             eager = jaxmpm.step(model, eager)
     jitted = jax.jit(lambda s: _run(model, s, 5))(state)
-    # the disks still fly apart rigidly after 5 steps: their stress is round-off (1e-14 Pa)
-    # and differs between summation orders, so it is compared on the scale of the stresses
-    # the run can make (Young's modulus x 1e-12), every other field to 1e-12 relative
-    E = float(jnp.max(model.materials.youngs_modulus))
-    np.testing.assert_allclose(eager.particles.stress, jitted.particles.stress, rtol=0,
-                               atol=1e-12 * E)
-    for a, b in zip(jax.tree.leaves(eqx.tree_at(lambda s: s.particles.stress, eager, None)),
-                    jax.tree.leaves(eqx.tree_at(lambda s: s.particles.stress, jitted, None))):
+    for a, b in zip(jax.tree.leaves(eager), jax.tree.leaves(jitted)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-15)
 
 
