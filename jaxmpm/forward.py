@@ -59,6 +59,11 @@ def _fused(static, arrays, state, active):
 _FIELDS = ("x", "v", "mass", "volume", "stress")
 
 
+def _no_tangent(a):
+    """The tangent of an integer array (material ids, the step counter)."""
+    return np.zeros(np.shape(a), jax.dtypes.float0)
+
+
 def _instantiate(t):
     return jnp.zeros(t.shape, t.dtype) if isinstance(t, SymbolicZero) else t
 
@@ -96,9 +101,9 @@ def _fused_jvp(static, primals, tangents):
             jax.tree.map(lambda _: False, new), tuple(True for _ in dt))
 
     new, dt = tangent_step(arrays, state, active, t)
-    zero = lambda a: np.zeros(np.shape(a), jax.dtypes.float0)
-    dparts = Particles(**dict(zip(_FIELDS, dt)), material=zero(new.particles.material))
-    return new, State(particles=dparts, time=_instantiate(tangents[1].time), step=zero(new.step))
+    dparts = Particles(**dict(zip(_FIELDS, dt)), material=_no_tangent(new.particles.material))
+    return new, State(particles=dparts, time=_instantiate(tangents[1].time),
+                      step=_no_tangent(new.step))
 
 
 _fused.defjvp(_fused_jvp, symbolic_zeros=True)
@@ -136,18 +141,24 @@ def _unpack(a, c):
 def _dual(model, state: State, active, t):
     """One MUSL step and its tangent-linear step; tangents ``t`` (x, v, mass, volume,
     stress) carry a trailing axis of ``k`` directions."""
-    from .mpm import _constrain, _constrain_particles, _divide, _finish, _grid_update, \
-        _stress_volume
+    from .mpm import (
+        _active_stencil,
+        _constrain,
+        _constrain_particles,
+        _divide,
+        _finish,
+        _grid_update,
+        _keep,
+        _stress_volume,
+    )
 
     dx, dv, dm, dV, dS = t
     p = state.particles
     g, dt, d = model.grid, model.dt, model.dim
-    s = stencil(g, p.x)
+    s = _active_stencil(stencil(g, p.x), active)
     H = stencil_hessian(g, p.x)
     if active is not None:
-        on = active[:, None]
-        s = s._replace(N=jnp.where(on, s.N, 0.0), dN=jnp.where(on[..., None], s.dN, 0.0))
-        H = jnp.where(on[..., None, None], H, 0.0)
+        H = _keep(active, H, 0.0)
     N, G = s.N, s.dN  # (n, k), (n, k, d)
     Nt = jnp.sum(G[..., None] * dx[:, None], axis=2)  # (n, k, K)
     Gt = jnp.sum(H[..., None] * dx[:, None, None], axis=3)  # (n, k, d, K)
@@ -190,7 +201,8 @@ def _dual(model, state: State, active, t):
     mom2, mom2_t = _unpack(p2g(g, s, _pack(mv2, mv2_t)), d)
     vn, vn_t = _jvp_last(lambda mom, m: _divide(_constrain(model, nodes, mom), m,
                                                 model.mass_cutoff), (mom2, m), (mom2_t, m_t))
-    gv, gv_t = _unpack(g2p(s, _materialise(state.step, _pack(vn, vn_t))), d)  # (n, k, d), (n, k, d, K)
+    # (n, k, d), (n, k, d, K)
+    gv, gv_t = _unpack(g2p(s, _materialise(state.step, _pack(vn, vn_t))), d)
     L = jnp.sum(gv[..., :, None] * G[..., None, :], axis=1)
     L_t = jnp.sum(gv_t[:, :, :, None] * G[:, :, None, :, None]
                   + gv[..., None, None] * Gt[:, :, None], axis=1)
@@ -201,7 +213,6 @@ def _dual(model, state: State, active, t):
     new = Particles(x=x, v=v, mass=m_p, volume=volume, stress=stress, material=p.material)
     tangent = (x_t, v_t, dm, volume_t, stress_t)
     if active is not None:
-        keep = lambda a, b: jnp.where(active.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
-        tangent = tuple(keep(a, b) for a, b in zip(tangent, t))
+        tangent = tuple(_keep(active, a, b) for a, b in zip(tangent, t))
     new = _finish(model, new, p, active)
     return State(particles=new, time=state.time + dt, step=state.step + 1), tangent

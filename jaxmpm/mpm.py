@@ -236,11 +236,22 @@ def step(model: MPM, state: State, active: Array | None = None) -> State:
     return _step(model, state, active)
 
 
+def _keep(active, new, old):
+    """``new`` for the active particles, ``old`` (or a scalar) for the others."""
+    return jnp.where(active.reshape((-1,) + (1,) * (jnp.ndim(new) - 1)), new, old)
+
+
+def _active_stencil(s, active):
+    """Zero weights for inactive particles: they neither give to the grid nor take."""
+    if active is None:
+        return s
+    return s._replace(N=_keep(active, s.N, 0.0), dN=_keep(active, s.dN, 0.0))
+
+
 def _finish(model: MPM, p: Particles, p0: Particles, active) -> Particles:
     """Inactive particles keep their state; the in-jit checks."""
     if active is not None:
-        keep = lambda new, old: jnp.where(active.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
-        p = jax.tree.map(keep, p, p0)
+        p = jax.tree.map(lambda new, old: _keep(active, new, old), p, p0)
     if model.checks:
         p = _check(model, p, active)
     return p
@@ -250,9 +261,7 @@ def _step(model: MPM, state: State, active: Array | None = None) -> State:
     p0 = p = state.particles
     g, dt, d = model.grid, model.dt, model.dim
     s = stencil(g, p.x)
-    if active is not None:  # zero weights: inactive particles neither give nor take
-        s = s._replace(N=jnp.where(active[:, None], s.N, 0.0),
-                       dN=jnp.where(active[:, None, None], s.dN, 0.0))
+    s = _active_stencil(s, active)
     nodes = g.node_positions(p.x.dtype).reshape(-1, d)
     Nm = s.N * p.mass[:, None]  # (n, k)
     cut = model.mass_cutoff

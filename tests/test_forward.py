@@ -15,12 +15,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_grazing import CFG
 
 from jaxmpm import grazing as gz
 from jaxmpm import mpm as M
 from jaxmpm.loop import repeated
-
-from test_grazing import CFG
 
 FIELDS = ("x", "v", "mass", "volume", "stress")
 
