@@ -11,10 +11,6 @@
   state entering every block is stored, and a block being differentiated stores the state
   entering each of its steps.  Memory is about ``2 sqrt(n)`` states; each step is
   recomputed twice.  The cheapest bounded-memory choice when ``n`` is known.
-* ``"blocks"``: the same blocks, but a block being differentiated keeps every step's
-  intermediate values instead of recomputing each step: each step runs twice in all
-  instead of three times, for ``sqrt(n)`` steps' intermediates in memory (still bounded,
-  about 10x the state at seed scale).
 * ``"all"``: checkpoint every step (memory linear in steps; no recomputation beyond one
   step).
 
@@ -32,24 +28,24 @@ import math
 import equinox.internal as eqxi
 import jax
 
-Checkpoints = None | int | Literal["all", "sqrt", "blocks"]
+Checkpoints = None | int | Literal["all", "sqrt"]
 
 
 def _scan(body, init, length: int, checkpoints: Checkpoints):
     if checkpoints is None:
         return jax.lax.scan(body, init, None, length=length)
-    if checkpoints in ("sqrt", "blocks"):
-        return _two_level(body, init, length, recompute_steps=checkpoints == "sqrt")
+    if checkpoints == "sqrt":
+        return _two_level(body, init, length)
     if not (checkpoints == "all" or (isinstance(checkpoints, int) and checkpoints >= 1)):
         raise ValueError(f"checkpoints = {checkpoints!r} is invalid: must be None, an int >= 1, "
-                         "'sqrt', 'blocks' or 'all'")
+                         "'sqrt' or 'all'")
     return eqxi.scan(body, init, None, length=length, kind="checkpointed", checkpoints=checkpoints)
 
 
-def _two_level(body, init, length: int, recompute_steps: bool = True):
+def _two_level(body, init, length: int):
     k = max(1, math.ceil(math.sqrt(length)))
     blocks, rest = divmod(length, k)
-    step = jax.checkpoint(body) if recompute_steps else body
+    step = jax.checkpoint(body)
 
     @jax.checkpoint
     def block(c, _):

@@ -56,7 +56,7 @@ P0 = jnp.asarray([1000.0, 1.0], jnp.float64)
 EPS = np.array([1e-3, 1e-6])  # relative steps ~1e-6: truncation ~1e-12, round-off ~1e-10
 
 
-@pytest.mark.parametrize("checkpoints", [None, 5, "all", "sqrt", "blocks"])
+@pytest.mark.parametrize("checkpoints", [None, 5, "all", "sqrt"])
 def test_grad_matches_central_differences(setup, checkpoints):
     loss = _loss_fn(setup, checkpoints)
     g = np.asarray(jax.jit(jax.grad(loss))(P0))

@@ -109,7 +109,7 @@ GRAZING = register(Scenario(
                   "(elastic: linear elasticity only, as the seed)", choices=STRENGTH_MODELS),
         Parameter("checkpoints", "none", "-", "reverse-mode checkpointing of the MPM loop "
                   "(jaxmpm fit --mode reverse uses sqrt when none)",
-                  choices=("none", "sqrt", "blocks", "all")),
+                  choices=("none", "sqrt", "all")),
         Parameter("dtype", "float32", "-", "precision of the MPM phase",
                   choices=("float32", "float64")),
         at_least("frames", 12, 1, "-", "particle snapshots of the MPM phase"),
