@@ -115,18 +115,6 @@ def _jvp_last(f, primals, tangents):
         *tangents)
 
 
-def _materialise(step, *a):
-    """Compute ``a`` once, here.  Without this XLA fuses the nodal update (divisions, the
-    sphere's normals) into the gather that reads it, recomputed for every particle-node
-    read and channel, and the weight tangents into every channel of the P2G values: 2x
-    the cost of the transfers at seed scale (measured).  A conditional is a fusion
-    boundary on every backend (``optimization_barrier`` is dropped before fusion on the
-    CPU); its predicate (``step >= 0``) always holds, but the compiler cannot know it, and
-    the other branch would give NaN, which the step's checks stop."""
-    out = jax.lax.cond(step >= 0, lambda: a, lambda: tuple(jnp.full_like(x, jnp.nan) for x in a))
-    return out[0] if len(a) == 1 else out
-
-
 def _pack(primal, tangent):
     """``(..., c)`` and ``(..., c, k)`` -> ``(..., c (1 + k))``: one transfer for both."""
     both = jnp.concatenate([primal[..., None], tangent], -1)
@@ -149,6 +137,7 @@ def _dual(model, state: State, active, t):
         _finish,
         _grid_update,
         _keep,
+        _materialise,
         _stress_volume,
     )
 
@@ -194,6 +183,9 @@ def _dual(model, state: State, active, t):
     x, x_t = p.x + dt * av[:, d:], dx + dt * av_t[:, d:]
     v, v_t = _jvp_last(lambda x, v: _constrain_particles(model, x, v),
                        (x, p.v + dt * av[:, :d]), (x_t, dv + dt * av_t[:, :d]))
+    # once per particle: fused into the remap's values below, the G2P sums and the sphere's
+    # reflection were recomputed for each of the 8 nodes and 12 channels (1.7 ms a step)
+    v, v_t = _materialise(state.step, v, v_t)
 
     # MUSL: momentum remapped from the updated particle velocities (weights at x^n)
     mv2 = Nm[..., None] * v[:, None]

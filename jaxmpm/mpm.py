@@ -192,6 +192,21 @@ def _grid_update(model: MPM, nodes, m, mom, f):
     return (v_new - v_old) / model.dt, v_new
 
 
+def _materialise(step, *a):
+    """Compute ``a`` once, here, before the transfers read it.
+
+    Without this XLA fuses the producer of a gathered nodal array (the grid update: body
+    force, divisions, the sphere's normals) into the gather, recomputing it for every
+    particle-node read and channel: at seed scale the primal G2P cost 1.7 ms of a 6 ms
+    step (measured, ``benchmarks/RESULTS.md``), and the fused forward rule's transfers 2x.
+    A conditional is a fusion boundary on every backend (``optimization_barrier`` is
+    dropped before fusion on the CPU); its predicate (``step >= 0``) always holds, but the
+    compiler cannot know it, and the other branch would give NaN, which the step's checks
+    stop."""
+    out = jax.lax.cond(step >= 0, lambda: a, lambda: tuple(jnp.full_like(x, jnp.nan) for x in a))
+    return out[0] if len(a) == 1 else out
+
+
 def _constrain_particles(model: MPM, x, v):
     for b in model.boundaries:
         v = b.apply_particles(x, v)
@@ -278,14 +293,16 @@ def _step(model: MPM, state: State, active: Array | None = None) -> State:
 
     a, v_new = _grid_update(model, nodes, m, mom, f)
     # G2P: velocity from nodal acceleration, position from nodal velocity
-    av = jnp.sum(s.N[..., None] * g2p(s, jnp.concatenate([a, v_new], -1)), axis=1)
+    av = jnp.sum(s.N[..., None] * g2p(s, _materialise(state.step, jnp.concatenate([a, v_new], -1))),
+                 axis=1)
     v = p.v + dt * av[:, :d]
     x = p.x + dt * av[:, d:]
     v = _constrain_particles(model, x, v)
 
     if model.scheme == "musl":
         mom = p2g(g, s, Nm[..., None] * v[:, None])
-        p = _update_stress(model, p, s, _divide(_constrain(model, nodes, mom), m, cut))
+        p = _update_stress(model, p, s, _materialise(
+            state.step, _divide(_constrain(model, nodes, mom), m, cut)))
 
     p = _finish(model, eqx.tree_at(lambda q: (q.x, q.v), p, (x, v)), p0, active)
     return State(particles=p, time=state.time + dt, step=state.step + 1)
