@@ -312,9 +312,9 @@ def strength_for(cfg: GrazingConfig, dtype) -> DruckerPrager | None:
     return DruckerPrager(*zip(*(STRENGTH[n] for n in material_names(cfg))), dtype=dtype)
 
 
-def model_for(cfg: GrazingConfig, jvp: str = "autodiff") -> MPM:
-    """The MPM model of the impact zone (``jvp``: see :class:`jaxmpm.MPM`; ``simulate``
-    uses the fused rule in forward mode)."""
+def model_for(cfg: GrazingConfig, jvp: str = "autodiff", vjp: str = "autodiff") -> MPM:
+    """The MPM model of the impact zone (``jvp``, ``vjp``: see :class:`jaxmpm.MPM`;
+    ``simulate`` uses the fused rules)."""
     dtype = jnp.dtype(cfg.dtype)
     R = SI["mars_radius"]
     with jax.ensure_compile_time_eval():
@@ -326,7 +326,7 @@ def model_for(cfg: GrazingConfig, jvp: str = "autodiff") -> MPM:
                boundaries=(ReflectingSphere(centre, R - cfg.thickness, dtype),),
                dt=stable_dt(cfg), mass_cutoff=1e-9 * float(
                    np.min(patch(cfg).volume) * min(MATERIALS[n][2] for n in mats.names)),
-               scheme="musl", checks=True, strength=strength, jvp=jvp)
+               scheme="musl", checks=True, strength=strength, jvp=jvp, vjp=vjp)
 
 
 def _geostatic(cfg, x, material, dtype):
@@ -708,9 +708,10 @@ def simulate(params: ImpactParams, cfg: GrazingConfig, forward_mode: bool = Fals
 
     adjoint = diffrax.ForwardMode() if forward_mode else None
     start = initial(params, cfg, adjoint)
-    model = model_for(cfg, jvp="fused" if forward_mode else "autodiff")
+    model = model_for(cfg, jvp="fused" if forward_mode else "autodiff",
+                      vjp="autodiff" if forward_mode else "fused")
     run = trajectory(lambda c: coupled_step(model, c), n_steps(cfg), budget,
-                     checkpoints=None if forward_mode else cfg.checkpoints)
+                     checkpoints=None if forward_mode else cfg.checkpoints, light_step=True)
     final, hist = run(start.coupled)
     tr = trench(cfg, final, start.n_patch)
     ej = ejecta(cfg, start, final, gravity_for(cfg), adjoint=adjoint)

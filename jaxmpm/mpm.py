@@ -41,6 +41,7 @@ from .state import Particles, State
 
 SCHEMES = ("musl", "usf")
 JVP_RULES = ("autodiff", "fused")
+VJP_RULES = ("autodiff", "fused")
 #: A Courant number above this is unstable for explicit MPM; runs stop there.
 MAX_COURANT = 1.0
 #: Default nodal-mass cutoff, as a fraction of the smallest particle mass.
@@ -68,12 +69,22 @@ class MPM(eqx.Module):
     #: mode), or "fused" (:mod:`jaxmpm.forward`: tangents as extra channels of the
     #: transfers, MUSL only, forward mode only; for ``jacfwd`` over a few parameters)
     jvp: str = eqx.field(static=True, default="autodiff")
+    #: reverse-mode rule of :func:`step`: "autodiff" (JAX's own), or "fused"
+    #: (:mod:`jaxmpm.adjoint`: a hand-written adjoint that stores only the step's input,
+    #: MUSL only, reverse mode only; for ``grad``)
+    vjp: str = eqx.field(static=True, default="autodiff")
 
     def __check_init__(self):
         require(self.scheme in SCHEMES, "scheme", self.scheme, f"one of {SCHEMES}")
         require(self.jvp in JVP_RULES, "jvp", self.jvp, f"one of {JVP_RULES}")
         require(self.jvp == "autodiff" or self.scheme == "musl", "jvp", self.jvp,
                 "'autodiff' with scheme 'usf' (the fused rule is written for MUSL)")
+        require(self.vjp in VJP_RULES, "vjp", self.vjp, f"one of {VJP_RULES}")
+        require(self.vjp == "autodiff" or self.scheme == "musl", "vjp", self.vjp,
+                "'autodiff' with scheme 'usf' (the fused adjoint is written for MUSL)")
+        require(self.jvp == "autodiff" or self.vjp == "autodiff", "jvp and vjp",
+                (self.jvp, self.vjp), "not both 'fused' (one rule per step: pick forward or "
+                "reverse mode)")
         require(self.dt > 0 and np.isfinite(self.dt), "dt", self.dt, "a finite number > 0 [s]")
         require(self.mass_cutoff >= 0, "mass_cutoff", self.mass_cutoff, ">= 0 [kg]")
 
@@ -99,7 +110,8 @@ def mpm_model(grid: Grid, materials: LinearElastic, particles: Particles, *,
               body_force: AbstractBodyForce | None = None,
               boundaries: tuple[AbstractBoundary, ...] = (), scheme: str = "musl",
               mass_cutoff: float | None = None, checks: bool = True,
-              strength: DruckerPrager | None = None, jvp: str = "autodiff") -> MPM:
+              strength: DruckerPrager | None = None, jvp: str = "autodiff",
+              vjp: str = "autodiff") -> MPM:
     """Build an :class:`MPM` model for ``particles``, with ``dt`` from the CFL condition.
 
     Args:
@@ -110,7 +122,7 @@ def mpm_model(grid: Grid, materials: LinearElastic, particles: Particles, *,
             material) for elastic-plastic materials; None for linear elasticity.
         mass_cutoff: nodal mass [kg] at or below which a node counts as empty
             (default ``1e-9`` of the smallest particle mass).
-        jvp: "autodiff" or "fused" (see :class:`MPM`).
+        jvp, vjp: "autodiff" or "fused" (see :class:`MPM`).
     """
     require(particles.dim == grid.dim, "particle dimension", particles.dim,
             f"the grid dimension ({grid.dim})")
@@ -137,7 +149,7 @@ def mpm_model(grid: Grid, materials: LinearElastic, particles: Particles, *,
         body_force = UniformBodyForce(jnp.zeros(grid.dim, particles.x.dtype))
     return MPM(grid=grid, materials=materials, body_force=body_force,
                boundaries=tuple(boundaries), dt=float(dt), mass_cutoff=float(mass_cutoff),
-               scheme=scheme, checks=checks, strength=strength, jvp=jvp)
+               scheme=scheme, checks=checks, strength=strength, jvp=jvp, vjp=vjp)
 
 
 def _constrain(model: MPM, nodes, p):
@@ -243,9 +255,16 @@ def step(model: MPM, state: State, active: Array | None = None) -> State:
 
     With ``model.jvp == "fused"`` forward mode uses :func:`jaxmpm.forward.fused_step`'s
     rule (same derivative, tangents fused into the transfers); reverse mode is refused.
+    With ``model.vjp == "fused"`` reverse mode uses :func:`jaxmpm.adjoint.fused_step`'s
+    hand-written adjoint (same derivative, only the step's input stored); forward mode is
+    refused.
     """
     if model.jvp == "fused":
         from .forward import fused_step
+
+        return fused_step(model, state, active)
+    if model.vjp == "fused":
+        from .adjoint import fused_step
 
         return fused_step(model, state, active)
     return _step(model, state, active)

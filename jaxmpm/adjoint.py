@@ -1,0 +1,183 @@
+"""Reverse mode through the MPM step with a hand-written adjoint of the transfers.
+
+``jax.grad`` of :func:`jaxmpm.step` is exact, but JAX's linearisation stores every
+particle-node intermediate of every step (the stencil, the gathered nodal values, the
+products that fed each scatter) and its transpose reads them back: at seed scale the
+backward pass of one step costs 6x the step, and most of that is writing and reading
+those residuals (measured, ``benchmarks/RESULTS.md``).
+
+Here :func:`step` gets a ``jax.custom_vjp`` that keeps only the step's **input** as its
+residual.  The backward pass recomputes the step's intermediates from it (the stencil and
+the four transfers, about one primal step) and runs the adjoint MUSL step: each gather's
+adjoint is a scatter and each scatter's adjoint is a gather, of all the channels of a
+transfer at once, on the same stencil.  The per-node and per-particle pieces (body force,
+boundary conditions, nodal divisions, stress update and return map) take their adjoints
+from ``jax.vjp`` of the same functions the primal step calls, so there is one definition
+of the physics, and the model's parameters (materials, strength, body force, boundaries)
+get their cotangents too (reverse mode is what fits of many material constants use).
+
+The shape functions move with the particles: for ``N_ip(x_p)``, ``d N_ip / d x_p =
+grad N_ip`` and ``d grad N_ip / d x_p = H_ip`` (:func:`jaxmpm.grid.stencil_hessian`).
+
+Reverse mode only: ``jax.jvp`` of a ``custom_vjp`` is refused by JAX; use
+``MPM(jvp="fused")`` or the default for forward mode.  Equal to ``jax.grad`` of the
+autodiff step to round-off (``tests/test_adjoint.py``).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .grid import g2p, p2g, stencil, stencil_hessian
+from .materials import voigt_to_tensor
+from .state import Particles, State
+
+
+def fused_step(model, state: State, active=None) -> State:
+    """:func:`jaxmpm.step` with the hand-written adjoint (``model.vjp == "fused"``)."""
+    arrays, static = eqx.partition(model, eqx.is_array)
+    return _fused(static, arrays, state, active)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _fused(static, arrays, state, active):
+    from .mpm import _step
+
+    return _step(eqx.combine(arrays, static), state, active)
+
+
+def _fused_fwd(static, arrays, state, active):
+    return _fused(static, arrays, state, active), (arrays, state, active)
+
+
+def _fused_bwd(static, res, ct):
+    arrays, state, active = res
+    d_arrays, d_particles = _adjoint(static, arrays, state, active, ct.particles)
+    d_state = State(particles=d_particles, time=ct.time, step=None)
+    return d_arrays, d_state, None
+
+
+_fused.defvjp(_fused_fwd, _fused_bwd)
+
+
+def _dot(a, b):
+    """``sum_c a[..., c] b[..., c]`` for a short last axis, written out: XLA's CPU reduction
+    over a minor axis of 3 to 6 values costs several times the products (measured)."""
+    return functools.reduce(jnp.add, [a[..., c] * b[..., c] for c in range(a.shape[-1])])
+
+
+def _add(a, b):
+    """Sum of two cotangent trees of the model's arrays (``None`` where not an array)."""
+    return jax.tree.map(lambda x, y: x + y, a, b)
+
+
+def _adjoint(static, arrays, state: State, active, ct: Particles):
+    """Cotangents of the model's arrays and of the particles entering one MUSL step, for
+    the cotangents ``ct`` of the particles leaving it."""
+    from .mpm import (
+        _active_stencil,
+        _constrain,
+        _constrain_particles,
+        _divide,
+        _grid_update,
+        _keep,
+        _materialise,
+        _stress_volume,
+    )
+
+    model = eqx.combine(arrays, static)
+    p = state.particles
+    g, dt, d = model.grid, model.dt, model.dim
+    step = state.step
+    s = _active_stencil(stencil(g, p.x), active)
+    H = stencil_hessian(g, p.x)  # the inactive particles' cotangents are masked below
+    # once: fused into their readers, the stencil and the stored state would be recomputed
+    # and re-read for every particle-node channel
+    N, G, H, m_p, v_p, V, S = _materialise(step, s.N, s.dN, H, p.mass, p.v, p.volume, p.stress)
+    s = s._replace(N=N, dN=G)
+    nodes = g.node_positions(p.x.dtype).reshape(-1, d)
+    cut = model.mass_cutoff
+
+    def on(f):
+        """``f`` of the model's arrays and the rest, for ``jax.vjp`` (parameter cotangents)."""
+        return lambda ar, *a: f(eqx.combine(ar, static), *a)
+
+    # ---- the step again, keeping what the adjoint reads (the primal step's own functions)
+    sig = voigt_to_tensor(S, d)  # (n, d, d)
+    Nm = N * m_p[:, None]
+    sG = jnp.sum(sig[:, None] * G[:, :, None, :], -1)  # (n, k, d): sigma . grad N
+    nodal = p2g(g, s, jnp.concatenate([Nm[..., None], Nm[..., None] * v_p[:, None],
+                                       -V[:, None, None] * sG], -1))
+    m, mom, fn = nodal[:, 0], nodal[:, 1:1 + d], nodal[:, 1 + d:]
+    (a, v_new), grid_pull = jax.vjp(on(lambda mo, m, mom, f: _grid_update(mo, nodes, m, mom, f)),
+                                    arrays, m, mom, fn)
+    gp = g2p(s, _materialise(step, jnp.concatenate([a, v_new], -1)))  # (n, k, 2d)
+    av = jnp.sum(N[..., None] * gp, axis=1)
+    x1 = p.x + dt * av[:, d:]
+    v2, particle_pull = jax.vjp(on(_constrain_particles), arrays, x1, v_p + dt * av[:, :d])
+    mom2 = p2g(g, s, Nm[..., None] * v2[:, None])
+    vn, remap_pull = jax.vjp(on(lambda mo, mom, m: _divide(_constrain(mo, nodes, mom), m, cut)),
+                             arrays, mom2, m)
+    gv = g2p(s, _materialise(step, vn))  # (n, k, d)
+    L = jnp.sum(gv[..., :, None] * G[..., None, :], axis=1)
+    _, stress_pull = jax.vjp(on(lambda mo, L, S, V: _stress_volume(mo, p.material, L, S, V)),
+                             arrays, L, S, V)
+
+    # ---- cotangents of the outputs: the inactive particles' pass straight through
+    def new(c):
+        return c if active is None else _keep(active, c, 0.0)
+
+    x_o, v_o, V_o, S_o = (new(c) for c in (ct.x, ct.v, ct.volume, ct.stress))
+
+    # stress and volume from L = sum_k gv (x) grad N
+    d_ar, L_b, S_b, V_b = stress_pull((S_o, V_o))
+    gv_b = jnp.stack([_dot(L_b[:, None, a], G) for a in range(d)], -1)  # (n, k, d)
+    # the gather of the remapped velocities -> a scatter of their cotangents
+    ar_b, mom2_b, m_b = remap_pull(p2g(g, s, gv_b))
+    d_ar = _add(d_ar, ar_b)
+    # the remap's scatter -> a gather
+    gm = g2p(s, _materialise(step, mom2_b))  # (n, k, d)
+    v2_b = v_o + jnp.sum(Nm[..., None] * gm, 1)
+    Nm_b = _dot(v2[:, None], gm)  # (n, k)
+    ar_b, x1_b, v1_b = particle_pull(v2_b)
+    d_ar = _add(d_ar, ar_b)
+    x1_b = x1_b + x_o
+    av_b = dt * jnp.concatenate([v1_b, x1_b], -1)  # (n, 2d)
+    N_b = _dot(gp, av_b[:, None])  # (n, k)
+    # the G2P gather -> a scatter
+    nodal_b = p2g(g, s, N[..., None] * av_b[:, None])
+    ar_b, m_b2, mom_b, fn_b = grid_pull((nodal_b[:, :d], nodal_b[:, d:]))
+    d_ar = _add(d_ar, ar_b)
+    # the first scatter (mass, momentum, internal force) -> a gather
+    gb = g2p(s, _materialise(step, jnp.concatenate([(m_b + m_b2)[:, None], mom_b, fn_b], -1)))
+    mv_b, f_b = gb[..., 1:1 + d], gb[..., 1 + d:]  # (n, k, d)
+    Nm_b = Nm_b + gb[..., 0] + _dot(v_p[:, None], mv_b)
+    v_b = v1_b + jnp.sum(Nm[..., None] * mv_b, 1)
+    # f = -V sigma . grad N
+    V_b = V_b - jnp.sum(f_b * sG, (1, 2))
+    sig_b = -V[:, None, None] * jnp.sum(f_b[..., :, None] * G[:, :, None, :], 1)  # (n, d, d)
+    m_pb = jnp.sum(N * Nm_b, 1)
+    # the stencil's cotangents (n, k) and (n, k, d), from L and from the internal force,
+    # once; zero for the particles off the grid (their gathers read real nodal values)
+    G_b = jnp.stack([sum(L_b[:, None, a, b] * gv[..., a] - V[:, None] * f_b[..., a] * sig[
+        :, None, a, b] for a in range(d)) for b in range(d)], -1)
+    N_b = N_b + m_p[:, None] * Nm_b
+    if active is not None:
+        N_b, G_b = _keep(active, N_b, 0.0), _keep(active, G_b, 0.0)
+    N_b, G_b = _materialise(step, N_b, G_b)
+    # the shape functions move with the particles: dN/dx = grad N, d grad N / dx = H
+    x_b = x1_b + jnp.sum(N_b[..., None] * G + jnp.stack(
+        [_dot(G_b, H[..., c]) for c in range(d)], -1), 1)
+    (S_sig,) = jax.vjp(lambda S: voigt_to_tensor(S, d), S)[1](sig_b)
+
+    def old(c, c_new):
+        return c_new if active is None else c_new + _keep(~active, c, 0.0)
+
+    d_particles = Particles(x=old(ct.x, x_b), v=old(ct.v, v_b), mass=ct.mass + m_pb,
+                            volume=old(ct.volume, V_b), stress=old(ct.stress, S_b + S_sig),
+                            material=None)
+    return d_ar, d_particles

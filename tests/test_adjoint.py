@@ -1,0 +1,140 @@
+"""The hand-written adjoint of the MPM step (``MPM(vjp="fused")``, jaxmpm.adjoint) gives the
+same gradient as JAX's own reverse mode through the same step.
+
+The state is the reduced grazing impact a few steps after contact (impactor in the patch,
+plastic yield, the reflecting sphere, point-mass gravity, inactive particles), in
+float64, with a random linear functional of every differentiable field as the loss.  Both
+rules differentiate the same arithmetic, so they agree to round-off: asserted to 1e-10
+relative to each field's largest cotangent (measured 6e-17 .. 2e-15 over 1 and 5 steps;
+dropping the shape functions' second-derivative term, for instance, gives a relative
+error of 1.1 in the position gradient: ``test_the_check_can_fail``).
+"""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_forward import FIELDS, _close, _fn, _primals
+from test_grazing import CFG
+
+from jaxmpm import grazing as gz
+from jaxmpm import mpm as M
+from jaxmpm.loop import repeated
+
+
+@pytest.fixture(scope="module")
+def case():
+    start = gz.initial(CFG.nominal(), CFG)
+    model = gz.model_for(CFG)
+    c = jax.jit(repeated(lambda c: gz.coupled_step(model, c), 40))(start.coupled)
+    p = c.state.particles
+    on = model.grid.contains(p.x) & (c.phase != gz.LANDED) & (jnp.arange(p.x.shape[0]) % 7 > 0)
+    fused = dataclasses.replace(model, vjp="fused")
+    rng = np.random.default_rng(1)
+    weights = tuple(jnp.asarray(rng.standard_normal(getattr(p, f).shape)
+                                / (float(jnp.std(getattr(p, f))) + 1.0)) for f in FIELDS)
+    return model, fused, c.state, on, weights
+
+
+def _loss(model, state, active, weights, n):
+    f = _fn(model, state, active, n)
+    return lambda leaves: sum(jnp.sum(w * a) for w, a in zip(weights, f(leaves)))
+
+
+@pytest.mark.parametrize("steps", [1, 5])
+def test_fused_vjp_equals_autodiff(case, steps):
+    model, fused, state, on, w = case
+    x0 = _primals(state)
+    va, ga = jax.jit(jax.value_and_grad(_loss(model, state, on, w, steps)))(x0)
+    vf, gf = jax.jit(jax.value_and_grad(_loss(fused, state, on, w, steps)))(x0)
+    np.testing.assert_allclose(float(vf), float(va), rtol=1e-12)
+    _close(gf, ga)
+
+
+def test_fused_vjp_without_active_mask(case):
+    model, fused, state, on, w = case
+    idx = np.flatnonzero(np.asarray(on))
+    sub = jax.tree.map(lambda a: a[idx] if np.ndim(a) and a.shape[0] == on.shape[0] else a,
+                       state)
+    ws = tuple(a[idx] for a in w)
+    x0 = _primals(sub)
+    _close(jax.grad(_loss(fused, sub, None, ws, 2))(x0), jax.grad(_loss(model, sub, None, ws, 2))(x0))
+
+
+def test_fused_vjp_gives_model_parameter_gradients(case):
+    """Reverse mode is what many-parameter fits use: material constants, the strength
+    table, gravity and the sphere get their cotangents from the same rule."""
+    model, fused, state, on, w = case
+    x0 = _primals(state)
+    arrays, static = eqx.partition(model, eqx.is_inexact_array)
+
+    def loss(ar, rule):
+        m = dataclasses.replace(eqx.combine(ar, static), vjp=rule)
+        return _loss(m, state, on, w, 3)(x0)
+
+    ga = jax.jit(jax.grad(lambda a: loss(a, "autodiff")))(arrays)
+    gf = jax.jit(jax.grad(lambda a: loss(a, "fused")))(arrays)
+    leaves = jax.tree_util.tree_leaves_with_path(ga)
+    assert len(leaves) >= 8
+    for (path, a), b in zip(leaves, jax.tree.leaves(gf)):
+        a, b = np.asarray(a), np.asarray(b)
+        scale = np.max(np.abs(a))
+        if scale == 0.0:  # e.g. the sphere's radius with no particle at the sphere
+            assert np.max(np.abs(b)) == 0.0, jax.tree_util.keystr(path)
+            continue
+        err = np.max(np.abs(a - b)) / scale
+        assert err < 1e-10, f"{jax.tree_util.keystr(path)}: relative error {err:.2e}"
+
+
+def test_vmapped_fused_vjp_equals_a_loop(case):
+    """An ensemble of gradients: the custom_vjp batches."""
+    model, fused, state, on, w = case
+    x0 = _primals(state)
+    shifts = jnp.asarray([0.0, 1.0, -2.0])
+
+    def one(m, shift):
+        return jax.grad(lambda xs: _loss(m, state, on, w, 2)(
+            (xs[0], xs[1] * (1 + 1e-3 * shift)) + tuple(xs[2:])))(x0)
+
+    batched = jax.jit(jax.vmap(lambda s: one(fused, s)))(shifts)
+    for i, sh in enumerate(shifts):
+        _close(tuple(a[i] for a in batched), one(model, sh))
+
+
+def test_fused_vjp_primal_is_the_step(case):
+    model, fused, state, on, _ = case
+    a = M.step(model, state, active=on)
+    b = M.step(fused, state, active=on)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_the_check_can_fail(case, monkeypatch):
+    """Without the shape functions' second derivatives the gradient is wrong, and the
+    comparison above sees it."""
+    import jaxmpm.adjoint as A
+
+    model, fused, state, on, w = case
+    x0 = _primals(state)
+    monkeypatch.setattr(A, "stencil_hessian", lambda g, x: jnp.zeros(
+        x.shape[:1] + (2 ** g.dim, g.dim, g.dim), x.dtype))
+    ga = jax.grad(_loss(model, state, on, w, 1))(x0)
+    gf = jax.grad(_loss(fused, state, on, w, 1))(x0)
+    with pytest.raises(AssertionError, match="relative error"):
+        _close(gf, ga)
+
+
+def test_fused_vjp_is_musl_and_reverse_only(case):
+    model, fused, state, on, _ = case
+    with pytest.raises(ValueError, match="vjp"):
+        dataclasses.replace(model, vjp="fused", scheme="usf")
+    with pytest.raises(ValueError, match="vjp"):
+        dataclasses.replace(model, vjp="backward")
+    with pytest.raises(ValueError, match="not both 'fused'"):
+        dataclasses.replace(model, vjp="fused", jvp="fused")
+    x0 = _primals(state)
+    with pytest.raises(TypeError, match="custom_vjp"):
+        jax.jvp(_fn(fused, state, on), (x0,), (x0,))
