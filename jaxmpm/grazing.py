@@ -651,6 +651,49 @@ class Ejecta(NamedTuple):
     soft_captured_mass: Array
 
 
+def flight_chunk() -> int:
+    """Flights solved together in :func:`ejecta`: 256 on CPUs, 4096 on accelerators."""
+    return 256 if jax.default_backend() == "cpu" else 4096
+
+
+def _free_flights(fly_one, r, v, t1, free):
+    """``vmap(fly_one)(r, v, t1)`` for the ``free`` particles; the others keep ``(r, v)``
+    at ``t1`` (fate FLYING, no steps, not failed).
+
+    A vmapped adaptive solve costs its longest member's steps for every member, and at the
+    end of the impact most particles are still on the grid (89 of 12,189 free at seed
+    scale): the free particles are sorted first and solved :func:`flight_chunk` at a time,
+    and chunks without a free particle are skipped (a conditional per chunk; under ``vmap``
+    both of its branches run, which costs what the unsorted solve did).
+    """
+    n, chunk = free.shape[0], min(flight_chunk(), free.shape[0])
+    chunks = -(-n // chunk)
+    order = jnp.argsort(~free, stable=True)  # free first; integer, so no gradient
+    order = jnp.concatenate([order, jnp.broadcast_to(order[-1:], (chunks * chunk - n,))])
+    blocks = jax.tree.map(lambda a: a[order].reshape((chunks, chunk) + a.shape[1:]),
+                          (r, v, t1, free))
+    solve = jax.vmap(fly_one)
+    shapes = jax.eval_shape(solve, *(b[0] for b in blocks[:3]))
+
+    def skip(r, v, t1):
+        out = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+        return out._replace(r=r, v=v, t=t1.astype(shapes.t.dtype))
+
+    def solve_free(r, v, t1, fr):
+        # the others were solved over 1e-9 s; keep them exactly, whatever the chunking
+        return jax.tree.map(lambda a, b: jnp.where(fr.reshape(fr.shape + (1,) * (a.ndim - 1)),
+                                                   a, b), solve(r, v, t1), skip(r, v, t1))
+
+    def one(b):
+        r, v, t1, fr = b
+        return jax.lax.cond(jnp.any(fr), solve_free, lambda r, v, t1, fr: skip(r, v, t1),
+                            r, v, t1, fr)
+
+    out = jax.lax.map(one, blocks)
+    back = jnp.zeros(n, order.dtype).at[order[:n]].set(jnp.arange(n, dtype=order.dtype))
+    return jax.tree.map(lambda a: a.reshape((chunks * chunk,) + a.shape[2:])[back], out)
+
+
 def ejecta(cfg: GrazingConfig, start: Start, c: Coupled, gravity: PlanetGravity,
            idx=None, adjoint=None) -> Ejecta:
     """Free flight (diffrax, point mass + J2) of every particle off the grid, to ``t_end``,
@@ -666,10 +709,10 @@ def ejecta(cfg: GrazingConfig, start: Start, c: Coupled, gravity: PlanetGravity,
     t0 = c.state.time.astype(jnp.float64)
     t1 = jnp.where(free, cfg.t_end, t0 + 1e-9)  # a trivial solve for the others
     crit = Criteria(margin=cfg.margin_capture)
-    f = jax.vmap(lambda r, v, t1: fly(gravity, r, v, t0, t1, surface_radius=R,
-                                      escape_radius=0.49 * SI["mars_hill_radius"],
-                                      rtol=cfg.rtol, atol=cfg.atol, throw=False,
-                                      adjoint=adjoint))(r_pc, v_pc, t1)
+    f = _free_flights(lambda r, v, t1: fly(gravity, r, v, t0, t1, surface_radius=R,
+                                           escape_radius=0.49 * SI["mars_hill_radius"],
+                                           rtol=cfg.rtol, atol=cfg.atol, throw=False,
+                                           adjoint=adjoint), r_pc, v_pc, t1, free)
     cls = classify(f.r, f.v, f.fate, SI["mars_gm"], crit)
     cls = jnp.where(free, cls, jnp.where(phase == LANDED, CLASS_REIMPACTED, -1))
     w = jnp.where(free & (f.fate != REIMPACTED) & (f.fate != ESCAPED),

@@ -197,6 +197,35 @@ def test_surface_launches_under_the_central_force_are_never_captured(outcome):
     assert np.all(np.isin(klass, [1, 2])) and np.sum(klass == 1) > n // 2
 
 
+def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
+    """ejecta solves the free particles a chunk at a time, sorted first, skipping chunks
+    with none: 12 free particles scattered over the array, in chunks of 5 (three chunks
+    solved, the rest skipped) and all in one, give the same flights, bit for bit."""
+    cfg = dataclasses.replace(CFG, t_end=3000.0)
+    start = gz.initial(cfg.nominal(), cfg)
+    final = outcome.final
+    p = final.state.particles
+    n = p.x.shape[0]
+    idx = jnp.asarray(np.linspace(3, n - 2, 12).astype(int))
+    rng = np.random.default_rng(2)
+    x = np.stack([rng.uniform(-100e3, 300e3, 12), rng.uniform(-100e3, 100e3, 12),
+                  np.full(12, 200e3)], -1)
+    v = rng.normal(size=(12, 3)) * 2e3
+    p = eqx.tree_at(lambda q: (q.x, q.v), p, (p.x.at[idx].set(x), p.v.at[idx].set(v)))
+    c = gz.Coupled(gz.State(p, final.state.time, final.state.step),
+                   final.phase.at[idx].set(gz.FREE))
+    runs = []
+    for chunk in (5, n):
+        monkeypatch.setattr(gz, "flight_chunk", lambda chunk=chunk: chunk)
+        runs.append(jax.jit(lambda c: gz.ejecta(cfg, start, c, gz.gravity_for(cfg)))(c))
+    a, b = runs
+    assert np.sum(np.asarray(a.fate) >= 0) == 12
+    assert len(set(np.asarray(a.fate)[np.asarray(idx)].tolist())) >= 2  # some land, some fly
+    for name in ("fate", "klass", "t", "r", "v", "capture_weight"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)),
+                                      err_msg=name)
+
+
 def test_vmap_equals_loop():
     cfg = dataclasses.replace(CFG, mpm_duration=15.0)
     base = cfg.nominal()
