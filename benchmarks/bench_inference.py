@@ -15,6 +15,11 @@ Valles + Phobos/Deimos loss:
   and one member after another (``chunk=1``, the CPU default), and split over 2 CPU
   devices (``--xla_force_host_platform_device_count=2``), each in its own process
   (target <= 6x one run; compare with the one run of the one-device process).
+* step: one coupled MPM step 300 steps into the seed-scale impact, per step over 20 steps
+  (after compilation, best of 5): the primal; forward mode over 3 random state tangents
+  with JAX's own rule and the fused one (``MPM(jvp="fused")``); value and gradient of a
+  scalar of the state with JAX's own reverse mode and the hand-written adjoint
+  (``MPM(vjp="fused")``), both without checkpointing.
 * gradient norm against the simulated horizon (MPM duration) at a coarse spacing, to show
   where gradients stop being informative.
 
@@ -91,6 +96,60 @@ def derivatives(spacing: float, repeats: int) -> list[dict]:
     return rows
 
 
+def steps(spacing: float, k: int = 20, into: int = 300) -> list[dict]:
+    import dataclasses
+
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    import jaxmpm.scenarios as S
+    from jaxmpm import grazing as gz
+    from jaxmpm.loop import repeated
+
+    setup = S.get("grazing-mars").build(spacing=spacing)
+    cfg = setup.cfg
+    model = gz.model_for(cfg)
+    c0 = jax.jit(repeated(lambda c: gz.coupled_step(model, c), into))(
+        gz.initial(setup.params, cfg).coupled)
+
+    def fields(c):
+        p = c.state.particles
+        return (p.x, p.v, p.stress, p.mass, p.volume)
+
+    def run(m, leaves):
+        c = eqx.tree_at(fields, c0, leaves)
+        return fields(repeated(lambda c: gz.coupled_step(m, c), k)(c))
+
+    x0 = fields(c0)
+    key = jax.random.PRNGKey(1)
+    tangents = tuple(jax.random.normal(key, (3,) + a.shape, a.dtype) * (1e-3 * (jnp.std(a) + 1))
+                     for a in x0)
+
+    def jvp3(m):
+        return jax.jit(lambda x: jax.vmap(lambda t: jax.jvp(lambda y: run(m, y), (x,), (t,)),
+                                          out_axes=(None, 0))(tangents))
+
+    def grad(m):
+        def loss(x):
+            return sum(jnp.sum(jnp.sin(a / (jnp.std(a) + 1))) for a in run(m, x))
+        return jax.jit(jax.value_and_grad(loss))
+
+    cases = [("primal", jax.jit(lambda x: run(model, x))),
+             ("forward mode, 3 tangents, JAX's rule", jvp3(model)),
+             ("forward mode, 3 tangents, fused rule", jvp3(dataclasses.replace(model, jvp="fused"))),
+             ("value + grad, JAX's reverse mode", grad(model)),
+             ("value + grad, hand-written adjoint", grad(dataclasses.replace(model, vjp="fused")))]
+    rows, base = [], None
+    for name, f in cases:
+        ms = _timed(f, x0, repeats=5) * 1e3 / k
+        base = base or ms
+        rows.append({"what": f"coupled step: {name}", "spacing_m": spacing,
+                     "particles": int(x0[0].shape[0]), "ms_per_step": round(ms, 2),
+                     "ratio": round(ms / base, 2)})
+    return rows
+
+
 def horizon(spacing: float, durations) -> list[dict]:
     import jax
     import numpy as np
@@ -147,7 +206,7 @@ def main():
     ap.add_argument("--members", type=int, default=8)
     ap.add_argument("--horizon-spacing", type=float, default=60e3)
     ap.add_argument("--durations", type=float, nargs="*", default=[50.0, 150.0, 300.0, 600.0])
-    ap.add_argument("--only", choices=("derivatives", "ensemble", "horizon"))
+    ap.add_argument("--only", choices=("derivatives", "step", "ensemble", "horizon"))
     ap.add_argument("--child-ensemble", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--chunk", default="1", help=argparse.SUPPRESS)
     ap.add_argument("--out")
@@ -167,6 +226,9 @@ def main():
 
     if args.only in (None, "derivatives"):
         for r in derivatives(args.spacing, args.repeats):
+            emit(r)
+    if args.only in (None, "step"):
+        for r in steps(args.spacing):
             emit(r)
     if args.only in (None, "ensemble"):
         for devices, chunk in ((1, "vmap"), (1, "1"), (2, "1")):

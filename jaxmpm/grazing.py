@@ -744,8 +744,10 @@ def gravity_for(cfg: GrazingConfig) -> PlanetGravity:
 def simulate(params: ImpactParams, cfg: GrazingConfig, forward_mode: bool = False) -> Outcome:
     """The whole grazing impact as one pure function of ``params`` (see the module doc).
 
-    ``forward_mode=True`` makes the diffrax solves forward-differentiable (for ``jax.jvp``
-    and ``jacfwd``, the default for a few parameters); otherwise reverse mode applies.
+    ``forward_mode=True`` makes the diffrax solves forward-differentiable and uses the MPM
+    step's fused forward rule (:mod:`jaxmpm.forward`), for ``jax.jvp`` and ``jacfwd``, the
+    default for a few parameters; otherwise reverse mode applies, through the step's
+    hand-written adjoint (:mod:`jaxmpm.adjoint`) and ``cfg.checkpoints``.
     """
     import diffrax
 
