@@ -137,7 +137,8 @@ def steps(spacing: float, k: int = 20, into: int = 300) -> list[dict]:
 
     cases = [("primal", jax.jit(lambda x: run(model, x))),
              ("forward mode, 3 tangents, JAX's rule", jvp3(model)),
-             ("forward mode, 3 tangents, fused rule", jvp3(dataclasses.replace(model, jvp="fused"))),
+             ("forward mode, 3 tangents, fused rule",
+              jvp3(dataclasses.replace(model, jvp="fused"))),
              ("value + grad, JAX's reverse mode", grad(model)),
              ("value + grad, hand-written adjoint", grad(dataclasses.replace(model, vjp="fused")))]
     rows, base = [], None

@@ -23,10 +23,9 @@ Reverse mode through the checkpointed loops is supported; forward mode is not (u
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any, Literal
-
-import math
 
 import equinox.internal as eqxi
 import jax

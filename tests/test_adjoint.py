@@ -17,26 +17,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_forward import FIELDS, _close, _fn, _primals
-from test_grazing import CFG
+from test_forward import FIELDS, _active_only, _close, _fn, _primals, into_impact
 
-from jaxmpm import grazing as gz
 from jaxmpm import mpm as M
-from jaxmpm.loop import repeated
 
 
 @pytest.fixture(scope="module")
 def case():
-    start = gz.initial(CFG.nominal(), CFG)
-    model = gz.model_for(CFG)
-    c = jax.jit(repeated(lambda c: gz.coupled_step(model, c), 40))(start.coupled)
-    p = c.state.particles
-    on = model.grid.contains(p.x) & (c.phase != gz.LANDED) & (jnp.arange(p.x.shape[0]) % 7 > 0)
+    model, state, on = into_impact()
+    p = state.particles
     fused = dataclasses.replace(model, vjp="fused")
     rng = np.random.default_rng(1)
     weights = tuple(jnp.asarray(rng.standard_normal(getattr(p, f).shape)
                                 / (float(jnp.std(getattr(p, f))) + 1.0)) for f in FIELDS)
-    return model, fused, c.state, on, weights
+    return model, fused, state, on, weights
 
 
 def _loss(model, state, active, weights, n):
@@ -56,12 +50,11 @@ def test_fused_vjp_equals_autodiff(case, steps):
 
 def test_fused_vjp_without_active_mask(case):
     model, fused, state, on, w = case
-    idx = np.flatnonzero(np.asarray(on))
-    sub = jax.tree.map(lambda a: a[idx] if np.ndim(a) and a.shape[0] == on.shape[0] else a,
-                       state)
+    idx, sub = _active_only(state, on)
     ws = tuple(a[idx] for a in w)
     x0 = _primals(sub)
-    _close(jax.grad(_loss(fused, sub, None, ws, 2))(x0), jax.grad(_loss(model, sub, None, ws, 2))(x0))
+    _close(jax.grad(_loss(fused, sub, None, ws, 2))(x0),
+           jax.grad(_loss(model, sub, None, ws, 2))(x0))
 
 
 def test_fused_vjp_gives_model_parameter_gradients(case):

@@ -24,22 +24,28 @@ from jaxmpm.loop import repeated
 FIELDS = ("x", "v", "mass", "volume", "stress")
 
 
-@pytest.fixture(scope="module")
-def case():
+def into_impact():
+    """The reduced impact 40 steps in (contact and yield), its model, and an active mask
+    with every 7th particle inactive (as if off the grid), so that the mask is exercised."""
     start = gz.initial(CFG.nominal(), CFG)
     model = gz.model_for(CFG)
-    # into the impact: contact and yield
     c = jax.jit(repeated(lambda c: gz.coupled_step(model, c), 40))(start.coupled)
     p = c.state.particles
-    # every 7th particle inactive (as if off the grid), so that the mask is exercised
     on = model.grid.contains(p.x) & (c.phase != gz.LANDED) & (jnp.arange(p.x.shape[0]) % 7 > 0)
     assert gz.n_steps(CFG) > 40
+    return model, c.state, on
+
+
+@pytest.fixture(scope="module")
+def case():
+    model, state, on = into_impact()
+    p = state.particles
     fused = dataclasses.replace(model, jvp="fused")
     rng = np.random.default_rng(0)
     scale = {f: float(jnp.std(getattr(p, f))) + 1.0 for f in FIELDS}
     tangents = [tuple(jnp.asarray(1e-3 * scale[f] * rng.standard_normal(getattr(p, f).shape))
                       for f in FIELDS) for _ in range(3)]
-    return model, fused, c.state, on, tangents
+    return model, fused, state, on, tangents
 
 
 def _fn(model, state, active, n=1):
@@ -54,6 +60,15 @@ def _fn(model, state, active, n=1):
 
 def _primals(state):
     return tuple(getattr(state.particles, f) for f in FIELDS)
+
+
+def _active_only(state, on):
+    """The active particles alone (indices, state): every particle active and none
+    leaving the grid, for the step without a mask."""
+    idx = np.flatnonzero(np.asarray(on))
+    sub = jax.tree.map(lambda a: a[idx] if np.ndim(a) and a.shape[0] == on.shape[0] else a,
+                       state)
+    return idx, sub
 
 
 def _close(a, b, rtol=1e-10):
@@ -76,10 +91,7 @@ def test_fused_jvp_equals_autodiff(case, steps):
 
 def test_fused_jvp_without_active_mask(case):
     model, fused, state, on, tangents = case
-    # every particle active: take the on-grid ones only, so none leaves the grid
-    idx = np.flatnonzero(np.asarray(on))
-    sub = jax.tree.map(lambda a: a[idx] if np.ndim(a) and a.shape[0] == on.shape[0] else a,
-                       state)
+    idx, sub = _active_only(state, on)
     t = tuple(a[idx] for a in tangents[1])
     x0 = _primals(sub)
     _, ta = jax.jvp(_fn(model, sub, None), (x0,), (t,))
