@@ -101,7 +101,10 @@ def bench_forward(bc, n, steps, repeats, checks, sort):
 
 def bench_derivatives(bc, n, steps, repeats, checkpoints):
     """Forward run, reverse-mode gradient (treeverse checkpointing) and forward-mode jvp
-    w.r.t. 3 parameters, of a shape-sensitive loss (second moment of the positions)."""
+    w.r.t. 3 parameters, of a shape-sensitive loss (second moment of the positions); reverse
+    mode with JAX's own rule and with the hand-written adjoint (``MPM(vjp="fused")``)."""
+    import dataclasses
+
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -110,12 +113,14 @@ def bench_derivatives(bc, n, steps, repeats, checkpoints):
 
     model, state = build(bc, n, checks=False, sort=True)
 
-    def loss(params, ck):
+    def loss(params, ck, vjp="autodiff"):
         E, nu, vscale = params
         m = eqx.tree_at(lambda q: (q.materials.youngs_modulus, q.materials.poissons_ratio),
                         model, (E[None], nu[None]))
+        m = dataclasses.replace(m, vjp=vjp)
         s = eqx.tree_at(lambda q: q.particles.v, state, state.particles.v * vscale)
-        fin = jaxmpm.repeated(lambda c: jaxmpm.step(m, c), steps, checkpoints=ck)(s)
+        fin = jaxmpm.repeated(lambda c: jaxmpm.step(m, c), steps, checkpoints=ck,
+                              light_step=vjp == "fused")(s)
         x = fin.particles.x
         xc = x - jnp.mean(x, axis=0)
         return jnp.mean(jnp.sum(xc * xc, axis=-1))
@@ -123,19 +128,31 @@ def bench_derivatives(bc, n, steps, repeats, checkpoints):
     p0 = jnp.asarray([bc.E_YOUNG, bc.NU, 1.0], jnp.float32)
     fwd = jax.jit(lambda p: loss(p, None))
     rev = jax.jit(jax.grad(lambda p: loss(p, checkpoints)))
+    adj = jax.jit(jax.grad(lambda p: loss(p, checkpoints, "fused")))
     jvp3 = jax.jit(lambda p: jax.jacfwd(lambda q: loss(q, None))(p))
     out = {}
-    for name, fn in (("forward", fwd), ("grad_reverse", rev), ("jacfwd_3", jvp3)):
+    for name, fn in (("forward", fwd), ("grad_reverse", rev), ("grad_reverse_adjoint", adj),
+                     ("jacfwd_3", jvp3)):
         med, mn, val = timed(fn, p0, repeats=repeats)
         out[name] = {"median_s": round(med, 4), "peak_bytes": memory(fn, p0),
                      "finite": bool(np.isfinite(np.asarray(val)).all())}
+        if name.startswith("grad"):
+            out[name]["value"] = np.asarray(val).tolist()
     f = out["forward"]
     rec = {"backend": f"jaxmpm-jax-{jax.__version__}-{jax.default_backend()}", "n": n,
            "steps": steps, "checkpoints": checkpoints, **{k: v for k, v in out.items()},
            "reverse_time_ratio": round(out["grad_reverse"]["median_s"] / f["median_s"], 2),
+           "reverse_adjoint_time_ratio": round(
+               out["grad_reverse_adjoint"]["median_s"] / f["median_s"], 2),
+           "adjoint_vs_autodiff_grad": float(np.max(np.abs(
+               np.asarray(out["grad_reverse_adjoint"].pop("value"))
+               - np.asarray(out["grad_reverse"]["value"]))) / np.max(np.abs(
+                   np.asarray(out["grad_reverse"]["value"])))),
            "jacfwd3_time_ratio": round(out["jacfwd_3"]["median_s"] / f["median_s"], 2)}
     if f["peak_bytes"]:
         rec["reverse_memory_ratio"] = round(out["grad_reverse"]["peak_bytes"] / f["peak_bytes"], 2)
+        rec["reverse_adjoint_memory_ratio"] = round(
+            out["grad_reverse_adjoint"]["peak_bytes"] / f["peak_bytes"], 2)
         rec["jacfwd3_memory_ratio"] = round(out["jacfwd_3"]["peak_bytes"] / f["peak_bytes"], 2)
     return rec
 
