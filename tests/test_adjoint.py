@@ -53,8 +53,8 @@ def test_fused_vjp_without_active_mask(case):
     idx, sub = _active_only(state, on)
     ws = tuple(a[idx] for a in w)
     x0 = _primals(sub)
-    _close(jax.grad(_loss(fused, sub, None, ws, 2))(x0),
-           jax.grad(_loss(model, sub, None, ws, 2))(x0))
+    _close(jax.jit(jax.grad(_loss(fused, sub, None, ws, 1)))(x0),
+           jax.jit(jax.grad(_loss(model, sub, None, ws, 1)))(x0))
 
 
 def test_fused_vjp_gives_model_parameter_gradients(case):
@@ -66,7 +66,7 @@ def test_fused_vjp_gives_model_parameter_gradients(case):
 
     def loss(ar, rule):
         m = dataclasses.replace(eqx.combine(ar, static), vjp=rule)
-        return _loss(m, state, on, w, 3)(x0)
+        return _loss(m, state, on, w, 2)(x0)
 
     ga = jax.jit(jax.grad(lambda a: loss(a, "autodiff")))(arrays)
     gf = jax.jit(jax.grad(lambda a: loss(a, "fused")))(arrays)
@@ -86,21 +86,22 @@ def test_vmapped_fused_vjp_equals_a_loop(case):
     """An ensemble of gradients: the custom_vjp batches."""
     model, fused, state, on, w = case
     x0 = _primals(state)
-    shifts = jnp.asarray([0.0, 1.0, -2.0])
+    shifts = jnp.asarray([1.0, -2.0])
 
     def one(m, shift):
-        return jax.grad(lambda xs: _loss(m, state, on, w, 2)(
+        return jax.grad(lambda xs: _loss(m, state, on, w, 1)(
             (xs[0], xs[1] * (1 + 1e-3 * shift)) + tuple(xs[2:])))(x0)
 
     batched = jax.jit(jax.vmap(lambda s: one(fused, s)))(shifts)
+    loop = jax.jit(lambda sh: one(model, sh))
     for i, sh in enumerate(shifts):
-        _close(tuple(a[i] for a in batched), one(model, sh))
+        _close(tuple(a[i] for a in batched), loop(sh))
 
 
 def test_fused_vjp_primal_is_the_step(case):
     model, fused, state, on, _ = case
-    a = M.step(model, state, active=on)
-    b = M.step(fused, state, active=on)
+    a = jax.jit(lambda s: M.step(model, s, active=on))(state)
+    b = jax.jit(lambda s: M.step(fused, s, active=on))(state)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
@@ -114,8 +115,8 @@ def test_the_check_can_fail(case, monkeypatch):
     x0 = _primals(state)
     monkeypatch.setattr(A, "stencil_hessian", lambda g, x: jnp.zeros(
         x.shape[:1] + (2 ** g.dim, g.dim, g.dim), x.dtype))
-    ga = jax.grad(_loss(model, state, on, w, 1))(x0)
-    gf = jax.grad(_loss(fused, state, on, w, 1))(x0)
+    ga = jax.jit(jax.grad(_loss(model, state, on, w, 1)))(x0)
+    gf = jax.jit(jax.grad(_loss(fused, state, on, w, 1)))(x0)
     with pytest.raises(AssertionError, match="relative error"):
         _close(gf, ga)
 

@@ -129,8 +129,8 @@ def test_fused_jvp_batched_over_states(case):
 
 def test_fused_primal_is_the_step(case):
     model, fused, state, on, _ = case
-    a = M.step(model, state, active=on)
-    b = M.step(fused, state, active=on)
+    a = jax.jit(lambda s: M.step(model, s, active=on))(state)
+    b = jax.jit(lambda s: M.step(fused, s, active=on))(state)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
