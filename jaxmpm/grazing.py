@@ -664,7 +664,7 @@ def _free_flights(fly_one, r, v, t1, free):
     end of the impact most particles are still on the grid (89 of 12,189 free at seed
     scale): the free particles are sorted first and solved :func:`flight_chunk` at a time,
     and chunks without a free particle are skipped (a conditional per chunk; under ``vmap``
-    both of its branches run, which costs what the unsorted solve did).
+    with a batched predicate both branches run, so every chunk is solved).
     """
     n, chunk = free.shape[0], min(flight_chunk(), free.shape[0])
     chunks = -(-n // chunk)
@@ -707,7 +707,7 @@ def ejecta(cfg: GrazingConfig, start: Start, c: Coupled, gravity: PlanetGravity,
     v_pc = v.astype(jnp.float64) @ start.axes.astype(jnp.float64)
     free = phase == FREE
     t0 = c.state.time.astype(jnp.float64)
-    t1 = jnp.where(free, cfg.t_end, t0 + 1e-9)  # a trivial solve for the others
+    t1 = jnp.where(free, cfg.t_end, t0 + 1e-9)  # the others' flights are not kept
     crit = Criteria(margin=cfg.margin_capture)
     f = _free_flights(lambda r, v, t1: fly(gravity, r, v, t0, t1, surface_radius=R,
                                            escape_radius=0.49 * SI["mars_hill_radius"],
