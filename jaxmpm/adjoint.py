@@ -17,7 +17,8 @@ of the physics, and the model's parameters (materials, strength, body force, bou
 get their cotangents too (reverse mode is what fits of many material constants use).
 
 The shape functions move with the particles: for ``N_ip(x_p)``, ``d N_ip / d x_p =
-grad N_ip`` and ``d grad N_ip / d x_p = H_ip`` (:func:`jaxmpm.grid.stencil_hessian`).
+grad N_ip`` and ``d grad N_ip / d x_p = H_ip`` (:func:`jaxmpm.grid.stencil_hessian`,
+here its independent entries, :func:`jaxmpm.grid.stencil_hessian_pairs`).
 
 Reverse mode only: ``jax.jvp`` of a ``custom_vjp`` is refused by JAX; use
 ``MPM(jvp="fused")`` or the default for forward mode.  Equal to ``jax.grad`` of the
@@ -32,7 +33,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .grid import g2p, p2g, stencil, stencil_hessian
+from .grid import g2p, hessian_apply, p2g, stencil, stencil_hessian_pairs
 from .materials import voigt_to_tensor
 from .state import Particles, State
 
@@ -95,7 +96,9 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
     g, dt, d = model.grid, model.dt, model.dim
     step = state.step
     s = _active_stencil(stencil(g, p.x), active)
-    H = stencil_hessian(g, p.x)  # the inactive particles' cotangents are masked below
+    # H's independent entries only: 3 of 9 per particle-node to store and read back
+    # (value and gradient of 20 seed-scale steps 18.3 -> 18.0 ms a step, measured together)
+    H = stencil_hessian_pairs(g, p.x)  # the inactive particles' cotangents are masked below
     # once: fused into their readers, the stencil and the stored state would be recomputed
     # and re-read for every particle-node channel
     N, G, H, m_p, v_p, V, S = _materialise(step, s.N, s.dN, H, p.mass, p.v, p.volume, p.stress)
@@ -171,8 +174,7 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
         N_b, G_b = _keep(active, N_b, 0.0), _keep(active, G_b, 0.0)
     N_b, G_b = _materialise(step, N_b, G_b)
     # the shape functions move with the particles: dN/dx = grad N, d grad N / dx = H
-    x_b = x1_b + jnp.sum(N_b[..., None] * G + jnp.stack(
-        [_dot(G_b, H[..., c]) for c in range(d)], -1), 1)
+    x_b = x1_b + jnp.sum(N_b[..., None] * G + hessian_apply(H, G_b, d), 1)
     (S_sig,) = jax.vjp(lambda S: voigt_to_tensor(S, d), S)[1](sig_b)
 
     def old(c, c_new):

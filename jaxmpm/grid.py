@@ -146,6 +146,32 @@ def stencil_hessian(grid: Grid, x: Float[Array, "n dim"]) -> Float[Array, "n k d
     return jnp.stack(rows, -2)
 
 
+def hessian_pairs(dim: int) -> list[tuple[int, int]]:
+    """The axis pairs ``a < b`` of the shape functions' second derivatives that can be
+    non-zero (within a cell ``H_aa = 0`` and ``H_ab = H_ba``)."""
+    return list(itertools.combinations(range(dim), 2))
+
+
+def stencil_hessian_pairs(grid: Grid, x: Float[Array, "n dim"]) -> Float[Array, "n k pairs"]:
+    """:func:`stencil_hessian`'s independent entries, ``H_ab`` for the pairs of
+    :func:`hessian_pairs`: 3 numbers per particle-node in 3D instead of 9 (the arrays that
+    read them are memory-bound)."""
+    _, fac, dfac = _factors(grid, x)
+    return jnp.stack([dfac[..., a] * dfac[..., b] * jnp.prod(fac[..., _others(grid.dim, a, b)],
+                                                             axis=-1)
+                      for a, b in hessian_pairs(grid.dim)], -1)
+
+
+def hessian_apply(Hp, u, dim: int):
+    """``sum_b H_ab u_b`` for every axis ``a`` from the pair entries ``Hp[..., pair]`` and
+    ``u[..., b]`` (broadcast against each other): shape ``(..., dim)``."""
+    out = [[] for _ in range(dim)]
+    for i, (a, b) in enumerate(hessian_pairs(dim)):
+        out[a].append(Hp[..., i] * u[..., b])
+        out[b].append(Hp[..., i] * u[..., a])
+    return jnp.stack([sum(terms[1:], terms[0]) for terms in out], -1)
+
+
 def p2g(grid: Grid, s: Stencil, values: Float[Array, "n k c"]) -> Float[Array, "nodes c"]:
     """Scatter-add per particle-node contributions onto the flat node array.
 

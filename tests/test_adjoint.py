@@ -20,6 +20,7 @@ import pytest
 from test_forward import FIELDS, _active_only, _close, _fn, _primals, into_impact
 
 from jaxmpm import mpm as M
+from jaxmpm.grid import hessian_pairs
 
 
 @pytest.fixture(scope="module")
@@ -113,8 +114,8 @@ def test_the_check_can_fail(case, monkeypatch):
 
     model, fused, state, on, w = case
     x0 = _primals(state)
-    monkeypatch.setattr(A, "stencil_hessian", lambda g, x: jnp.zeros(
-        x.shape[:1] + (2 ** g.dim, g.dim, g.dim), x.dtype))
+    monkeypatch.setattr(A, "stencil_hessian_pairs", lambda g, x: jnp.zeros(
+        x.shape[:1] + (2 ** g.dim, len(hessian_pairs(g.dim))), x.dtype))
     ga = jax.jit(jax.grad(_loss(model, state, on, w, 1)))(x0)
     gf = jax.jit(jax.grad(_loss(fused, state, on, w, 1)))(x0)
     with pytest.raises(AssertionError, match="relative error"):

@@ -14,7 +14,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 import jaxmpm
-from jaxmpm.grid import stencil
+from jaxmpm.grid import hessian_apply, stencil, stencil_hessian, stencil_hessian_pairs
 
 EPS = np.finfo(np.float64).eps
 
@@ -126,6 +126,23 @@ def test_dN_is_the_jacobian_of_N(dim, data):
     dN = stencil(grid, x0[None]).dN[0]
     # same products evaluated in a different order: a few ulps of 1/dx
     np.testing.assert_allclose(np.asarray(dN), np.asarray(jac), rtol=0, atol=16 * EPS / grid.dx)
+
+
+@DIMS
+@given(data=st.data())
+def test_hessian_is_the_jacobian_of_dN(dim, data):
+    """``stencil_hessian`` is d(dN)/dx, and its pair form with ``hessian_apply`` gives the
+    same ``H . u`` (the adjoint's and the forward rule's use)."""
+    grid, x, _ = data.draw(grid_and_points(dim, interior=True))
+    x0 = jnp.asarray(x[0])
+    jac = jax.jacfwd(lambda y: stencil(grid, y[None]).dN[0])(x0)  # (k, dim, dim)
+    H = stencil_hessian(grid, x0[None])[0]
+    np.testing.assert_allclose(np.asarray(H), np.asarray(jac), rtol=0,
+                               atol=16 * EPS / grid.dx**2)
+    u = jnp.asarray(np.random.default_rng(0).standard_normal((2 ** dim, dim)))
+    Hu = hessian_apply(stencil_hessian_pairs(grid, x0[None])[0], u, dim)
+    np.testing.assert_allclose(np.asarray(Hu), np.asarray(jnp.einsum("kab,kb->ka", H, u)),
+                               rtol=0, atol=16 * EPS / grid.dx**2)
 
 
 @DIMS
