@@ -8,7 +8,8 @@ Valles + Phobos/Deimos loss:
 
 * forward: the loss; forward mode: value and ``jacfwd`` over (angle, speed, mass), the
   default for fits (target <= 3x forward); reverse mode: ``grad`` with "sqrt"
-  checkpointing (target <= 4x and bounded memory).  Memory is XLA's own account of the
+  checkpointing (target <= 4x and bounded memory).  The three are timed in turn,
+  ``--repeats`` rounds (best and median of each; ratios of the bests and of the medians).  Memory is XLA's own account of the
   compiled program (``memory_analysis``: arguments + outputs + temporaries), which is what
   the derivative adds; peak RSS of the process is also recorded.
 * ensemble: ``inference.ensemble`` of 8 members against one run: on one device vmapped
@@ -56,6 +57,25 @@ def _memory(f, *args) -> int:
     return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
 
 
+def _interleaved(fs, *args, repeats=1):
+    """Best and median seconds of each function in ``fs``, timed in turn ``repeats`` times
+    after one warm-up call each: the ratios compare runs made under the same conditions
+    (this shared machine drifts by 10-20 % over minutes)."""
+    import statistics
+
+    import jax
+
+    for f in fs:
+        jax.block_until_ready(f(*args))
+    times = [[] for _ in fs]
+    for _ in range(repeats):
+        for f, t in zip(fs, times):
+            start = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            t.append(time.perf_counter() - start)
+    return [(min(t), statistics.median(t)) for t in times]
+
+
 def derivatives(spacing: float, repeats: int) -> list[dict]:
     import jax
     import numpy as np
@@ -76,19 +96,21 @@ def derivatives(spacing: float, repeats: int) -> list[dict]:
     rev = jax.jit(jax.value_and_grad(objective(target, rcfg, setup.params, tf, mode="reverse")))
     n = len(gz.patch(cfg).x) + cfg.impactor_particles
     rows = []
-    t_val = _timed(value, u, repeats=repeats)
+    (t_val, med_val), *timed = _interleaved((value, fwd, rev), u, repeats=repeats)
     m_val = _memory(value, u)
     base = {"spacing_m": spacing, "particles": n,
             "mpm_steps": gz.n_steps(cfg)}
     rows.append({**base, "what": "forward (loss)", "seconds": round(t_val, 2),
+                 "median_s": round(med_val, 2), "repeats": repeats,
                  "memory_mb": round(m_val / 2**20, 1)})
-    for name, f in (("forward mode (value + jacfwd, 3 params)", fwd),
-                    ("reverse mode (value + grad, sqrt checkpoints)", rev)):
-        t = _timed(f, u, repeats=repeats)
+    for name, f, (t, med) in (("forward mode (value + jacfwd, 3 params)", fwd, timed[0]),
+                              ("reverse mode (value + grad, sqrt checkpoints)", rev, timed[1])):
         m = _memory(f, u)
         g = np.asarray(f(u)[1])
-        rows.append({**base, "what": name, "seconds": round(t, 2),
-                     "time_ratio": round(t / t_val, 2), "memory_mb": round(m / 2**20, 1),
+        rows.append({**base, "what": name, "seconds": round(t, 2), "median_s": round(med, 2),
+                     "time_ratio": round(t / t_val, 2),
+                     "median_ratio": round(med / med_val, 2),
+                     "memory_mb": round(m / 2**20, 1),
                      "memory_ratio": round(m / m_val, 2), "grad_u": g.tolist()})
     gf, gr = np.asarray(rows[1]["grad_u"]), np.asarray(rows[2]["grad_u"])
     rows.append({**base, "what": "forward vs reverse gradient",
