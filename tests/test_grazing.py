@@ -200,7 +200,8 @@ def test_surface_launches_under_the_central_force_are_never_captured(outcome):
 def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
     """ejecta solves the free particles a chunk at a time, sorted first, skipping chunks
     with none: 12 free particles scattered over the array, in chunks of 5 (three chunks
-    solved, the rest skipped) and all in one, give the same flights, bit for bit."""
+    solved, the rest skipped) and all in one, give the same flights, bit for bit; and so
+    does a vmapped pair of configurations with different numbers of free particles."""
     cfg = dataclasses.replace(CFG, t_end=3000.0)
     start = gz.initial(cfg.nominal(), cfg)
     final = outcome.final
@@ -224,6 +225,18 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
     for name in ("fate", "klass", "t", "r", "v", "capture_weight"):
         np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)),
                                       err_msg=name)
+    # an ensemble: a member with 2 free particles (one chunk) vmapped with the one above
+    # (three chunks): the chunks solved for the other member leave its particles as they are
+    monkeypatch.setattr(gz, "flight_chunk", lambda: 5)
+    few = gz.Coupled(c.state, final.phase.at[idx[:2]].set(gz.FREE))
+    alone = jax.jit(lambda c: gz.ejecta(cfg, start, c, gz.gravity_for(cfg)))(few)
+    assert np.sum(np.asarray(alone.fate) >= 0) == 2
+    both = jax.jit(jax.vmap(lambda c: gz.ejecta(cfg, start, c, gz.gravity_for(cfg))))(
+        jax.tree.map(lambda *x: jnp.stack(x), c, few))
+    for name in ("fate", "klass", "t", "r", "v", "capture_weight"):
+        for i, one in enumerate((a, alone)):
+            np.testing.assert_array_equal(np.asarray(getattr(both, name)[i]),
+                                          np.asarray(getattr(one, name)), err_msg=name)
 
 
 def test_vmap_equals_loop():
