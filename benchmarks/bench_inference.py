@@ -9,7 +9,8 @@ Valles + Phobos/Deimos loss:
 * forward: the loss; forward mode: value and ``jacfwd`` over (angle, speed, mass), the
   default for fits (target <= 3x forward); reverse mode: ``grad`` with "sqrt"
   checkpointing (target <= 4x and bounded memory).  The three are timed in turn,
-  ``--repeats`` rounds (best and median of each; ratios of the bests and of the medians).  Memory is XLA's own account of the
+  ``--repeats`` rounds (best and median of each; ratios of the bests and of the medians).
+  Memory is XLA's own account of the
   compiled program (``memory_analysis``: arguments + outputs + temporaries), which is what
   the derivative adds; peak RSS of the process is also recorded.
 * ensemble: ``inference.ensemble`` of 8 members against one run: on one device vmapped

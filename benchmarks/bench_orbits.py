@@ -54,7 +54,8 @@ def main():
     print(json.dumps({
         "benchmark": "free_flight", "backend": f"jax-{jax.__version__}-{jax.default_backend()}",
         "n": args.n, "t_end_s": s.t_end, "j2": not args.no_j2, "rtol": args.rtol,
-        "solver": "Dopri8 (vmapped, adaptive, events)", "median_s": round(statistics.median(times), 3),
+        "solver": "Dopri8 (vmapped, adaptive, events)",
+        "median_s": round(statistics.median(times), 3),
         "min_s": round(min(times), 3), "compile_plus_first_s": round(first, 2),
         "mean_steps": float(steps.mean()), "max_steps": int(steps.max()),
         "classes": np.bincount(np.asarray(cls), minlength=3).tolist(),

@@ -42,8 +42,9 @@ from .targets import (
 )
 from .uncertainty import Laplace, gauss_newton, landscape, laplace, plot_slice
 
-__all__ = ["ensemble", "ensemble_plot", "ensemble_read", "grid", "isotropic_angles", "random", "sharded_map", "summary",
-           "FitResult", "Transform", "as_vector", "with_values", "fit", "objective", "perturbed_starts", "residual_fn",
+__all__ = ["ensemble", "ensemble_plot", "ensemble_read", "grid", "isotropic_angles", "random",
+           "sharded_map", "summary", "FitResult", "Transform", "as_vector", "with_values", "fit",
+           "objective", "perturbed_starts", "residual_fn",
            "Weights", "loss", "orbit_residuals", "outcome_residuals", "profiles",
            "trench_residuals", "from_profiles", "DEIMOS", "PHOBOS", "TARGETS", "Moon",
            "OrbitTarget", "Target", "TrenchTarget", "named", "phobos_deimos", "scaled",

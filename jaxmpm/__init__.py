@@ -10,24 +10,24 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from . import boundary as boundary  # noqa: E402
-from . import grid as grid  # noqa: E402
-from . import materials as materials  # noqa: E402
-from .boundary import BoxWalls as BoxWalls  # noqa: E402
-from .boundary import ReflectingSphere as ReflectingSphere  # noqa: E402
-from .errors import ConfigError as ConfigError  # noqa: E402
 from . import approach as approach  # noqa: E402
+from . import boundary as boundary  # noqa: E402
 from . import capture as capture  # noqa: E402
 from . import constants as constants  # noqa: E402
 from . import gravity as gravity  # noqa: E402
 from . import grazing as grazing  # noqa: E402
+from . import grid as grid  # noqa: E402
+from . import materials as materials  # noqa: E402
 from . import orbits as orbits  # noqa: E402
+from .boundary import BoxWalls as BoxWalls  # noqa: E402
+from .boundary import ReflectingSphere as ReflectingSphere  # noqa: E402
+from .errors import ConfigError as ConfigError  # noqa: E402
 from .forces import PointMassGravity as PointMassGravity  # noqa: E402
+from .forces import UniformBodyForce as UniformBodyForce  # noqa: E402
 from .grazing import GrazingConfig as GrazingConfig  # noqa: E402
 from .grazing import ImpactParams as ImpactParams  # noqa: E402
 from .grazing import impact_params as impact_params  # noqa: E402
 from .grazing import simulate as simulate  # noqa: E402
-from .forces import UniformBodyForce as UniformBodyForce  # noqa: E402
 from .grid import Grid as Grid  # noqa: E402
 from .loop import repeated as repeated  # noqa: E402
 from .loop import trajectory as trajectory  # noqa: E402

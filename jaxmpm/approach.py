@@ -103,7 +103,8 @@ def _kepler(t, y, mu):
 
 
 _SOLVER = diffrax.Dopri8()
-_ROOT = optx.Bisection(rtol=1e-12, atol=1e-7, expand_if_necessary=True)  # robust at grazing crossings
+# robust at grazing crossings
+_ROOT = optx.Bisection(rtol=1e-12, atol=1e-7, expand_if_necessary=True)
 
 
 def _solve(y0, t0, t1, mu, cond, rtol, adjoint=None):

@@ -75,8 +75,8 @@ class BoxWalls(AbstractBoundary):
         for axis, sign, mask in separate:
             n = np.zeros(grid.dim)
             n[axis] = sign
-            p = jnp.where(jnp.asarray(mask)[:, None], project("separate", p, jnp.asarray(n, p.dtype)),
-                          p)
+            separated = project("separate", p, jnp.asarray(n, p.dtype))
+            p = jnp.where(jnp.asarray(mask)[:, None], separated, p)
         return p
 
 

@@ -90,9 +90,9 @@ def cmd_run(args) -> int:
         setup = scenario.builder(config)  # may raise ConfigError (e.g. dt above the CFL limit)
     for w in caught:
         print(f"jaxmpm: warning: {w.message}", file=sys.stderr)
-    from .driver import run, run_grazing, run_orbits
-
     import threading
+
+    from .driver import run, run_grazing, run_orbits
 
     # SIGTERM ends a run like Ctrl-C (the file keeps every finished chunk); handlers can
     # only be installed from the main thread

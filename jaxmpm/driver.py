@@ -1,8 +1,9 @@
 """Run a scenario in jitted chunks: progress shown, the HDF5 file written as it goes.
 
 The chunk function (the steps between two snapshots, one ``lax.scan`` recording diagnostics
-every step) compiles once per chunk size (at most two); between chunks the driver writes the diagnostics and a particle snapshot and
-flushes the file, so an interrupted run keeps every finished chunk.
+every step) compiles once per chunk size (at most two); between chunks the driver writes
+the diagnostics and a particle snapshot and flushes the file, so an interrupted run keeps
+every finished chunk.
 """
 
 from __future__ import annotations

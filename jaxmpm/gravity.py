@@ -133,7 +133,8 @@ def fly(gravity: PlanetGravity, r0, v0, t0, t1, *, surface_radius: float,
 
     # event times to ~1 microsecond by bisection on the dense solution: robust for grazing
     # re-impacts, where the radial velocity (the derivative Newton needs) nearly vanishes
-    event = diffrax.Event(stop, root_finder=optx.Bisection(rtol=1e-12, atol=1e-6, expand_if_necessary=True))
+    event = diffrax.Event(stop, root_finder=optx.Bisection(rtol=1e-12, atol=1e-6,
+                                                          expand_if_necessary=True))
     controller = diffrax.PIDController(rtol=rtol, atol=atol)
 
     span = jnp.asarray(t1, jnp.float64) - jnp.asarray(t0, jnp.float64)

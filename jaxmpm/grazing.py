@@ -137,8 +137,9 @@ class GrazingConfig:
         require(0 <= self.upstream < 1, "upstream", self.upstream, "in [0, 1)")
         require(self.spacing > 0, "spacing", self.spacing, "> 0 [m]")
         require(self.length >= 2 * self.spacing and self.width >= 2 * self.spacing, "spacing",
-                self.spacing, f"<= half the patch length and width ({min(self.length, self.width) / 2:g} m), "
-                "so that the trench map has at least one bin")
+                self.spacing, "<= half the patch length and width "
+                f"({min(self.length, self.width) / 2:g} m), so that the trench map has at least "
+                "one bin")
         require(self.impactor_particles >= 1, "impactor_particles", self.impactor_particles,
                 ">= 1")
         for name, t in self.layers:

@@ -112,8 +112,9 @@ print(len(xs), "runs on", jax.device_count(), "device(s)")
 t0 = time.perf_counter()
 res = inf.ensemble(xs, cfg, out="ensemble.h5")
 print(f"{time.perf_counter() - t0:.1f} s")
-for x, l, w, v in zip(xs, res.trench_length, res.trench_max_width, res.trench_volume):
-    print(f"angle {math.degrees(x[0]):5.1f} deg, speed {x[1]/1e3:5.1f} km/s: length {l/1e3:6.0f} km, "
+for x, length, w, v in zip(xs, res.trench_length, res.trench_max_width, res.trench_volume):
+    print(f"angle {math.degrees(x[0]):5.1f} deg, speed {x[1]/1e3:5.1f} km/s: "
+          f"length {length/1e3:6.0f} km, "
           f"max width {w/1e3:5.0f} km, volume {v:.3g} m^3")"""),
     ("code", """files = inf.ensemble_plot(xs, res, "ensemble_plots")
 from IPython.display import Image, display

@@ -4,7 +4,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpm import capture as C, gravity as G, orbits as O
+from jaxmpm import capture as C
+from jaxmpm import gravity as G
+from jaxmpm import orbits as O
 from jaxmpm.constants import SI
 
 MU, R = SI["mars_gm"], SI["mars_radius"]

@@ -5,7 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpm import capture, gravity as G, orbits as O
+from jaxmpm import capture
+from jaxmpm import gravity as G
+from jaxmpm import orbits as O
 from jaxmpm.constants import SI
 
 MU, R = SI["mars_gm"], SI["mars_radius"]

@@ -243,7 +243,10 @@ def test_vmap_equals_loop():
     cfg = dataclasses.replace(CFG, mpm_duration=15.0)
     base = cfg.nominal()
     speeds = jnp.asarray([9e3, 11e3])
-    one = lambda v: gz.simulate(eqx.tree_at(lambda q: q.speed, base, v), cfg).trench.soft_volume
+
+    def one(v):
+        return gz.simulate(eqx.tree_at(lambda q: q.speed, base, v), cfg).trench.soft_volume
+
     batched = jax.jit(jax.vmap(one))(speeds)
     single = [float(jax.jit(one)(v)) for v in speeds]
     # batching reorders float64 reductions (1e-16 each), amplified by the dynamics: 3e-10

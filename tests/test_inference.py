@@ -293,7 +293,8 @@ import inference as inf
 from test_grazing import CFG
 from jaxmpm import grazing as gz
 cfg = dataclasses.replace(CFG, mpm_duration=15.0)
-xs = np.array([[math.radians(a), v, CFG.nominal_mass] for a, v in ((10, 9e3), (30, 1e4), (60, 11e3))])
+xs = np.array([[math.radians(a), v, CFG.nominal_mass]
+               for a, v in ((10, 9e3), (30, 1e4), (60, 11e3))])
 res = inf.ensemble(xs, cfg, out={out!r})  # one member after another on each device
 vm = inf.ensemble(xs, cfg, chunk=None)  # each device's share vmapped
 one = [float(gz.simulate(inf.with_values(cfg.nominal(), x), cfg).trench.volume) for x in xs]

@@ -93,9 +93,11 @@ def test_batched_vmap_and_jit_agree():
 
 def test_gradient_matches_finite_differences():
     r, v = O.from_classical(3 * R, 0.3, 0.5, 0.2, 0.7, 1.3, MU)
-    f = lambda x: jnp.stack([getattr(O.elements(x[:3], x[3:], MU), k) for k in
-                             ("a", "e", "i", "raan", "argp", "true_anomaly", "mean_anomaly",
-                              "a_eq", "periapsis")])
+    def f(x):
+        return jnp.stack([getattr(O.elements(x[:3], x[3:], MU), k) for k in
+                          ("a", "e", "i", "raan", "argp", "true_anomaly", "mean_anomaly",
+                           "a_eq", "periapsis")])
+
     x0 = jnp.concatenate([r, v])
     J = np.asarray(jax.jacfwd(f)(x0))
     Jr = np.asarray(jax.jacrev(f)(x0))
@@ -121,7 +123,10 @@ def test_against_rebound():
         np.testing.assert_allclose(float(el.a[k]), o.a, rtol=1e-10)
         np.testing.assert_allclose(float(el.e[k]), o.e, rtol=1e-9)
         np.testing.assert_allclose(float(el.i[k]), o.inc, rtol=1e-10)
-        wrap = lambda x: (x + np.pi) % (2 * np.pi) - np.pi
+
+        def wrap(x):
+            return (x + np.pi) % (2 * np.pi) - np.pi
+
         for ours, theirs in ((el.raan[k], o.Omega), (el.argp[k], o.omega),
                              (el.true_anomaly[k], o.f), (el.mean_anomaly[k], o.M)):
             assert abs(wrap(float(ours) - theirs)) < 1e-8

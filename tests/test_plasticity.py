@@ -50,7 +50,9 @@ def test_return_lands_on_the_surface_and_keeps_pressure():
     # a second return changes nothing (the map is a projection)
     np.testing.assert_allclose(dp(mat, out), out, rtol=1e-12, atol=1e-6)
     # the deviator keeps its direction (radial return)
-    dev = lambda a: a.at[:, :3].add(-jnp.mean(a[:, :3], -1, keepdims=True))
+    def dev(a):
+        return a.at[:, :3].add(-jnp.mean(a[:, :3], -1, keepdims=True))
+
     cos = jnp.sum(dev(s) * dev(out), -1) / (jnp.linalg.norm(dev(s), axis=-1)
                                              * jnp.linalg.norm(dev(out), axis=-1))
     np.testing.assert_allclose(cos[yielded & (np.asarray(q) > 0)], 1.0, rtol=1e-12)

@@ -1,7 +1,8 @@
 """Named scenarios: ``get(name).build(**overrides)`` returns a :class:`Setup` to run.
 
 Validation cases: ``disks`` (Sulsky et al. 1994), ``balls3d`` (Hertz contact), ``bar``
-(axial vibration). Gravity: ``orbits`` (a test-particle cloud above Mars). The impact: ``grazing-mars``.
+(axial vibration). Gravity: ``orbits`` (a test-particle cloud above Mars). The impact:
+``grazing-mars``.
 """
 
 from . import grazing as grazing

@@ -58,7 +58,8 @@ def _build(c) -> GrazingSetup:
         longitude=math.radians(c["longitude"]), zone_radius=c["zone_radius"],
         mpm_duration=c["mpm_duration"], courant=c["courant"], t_end=c["t_end"],
         j2=c["j2"], strength=c["strength"],
-        checkpoints=None if c["checkpoints"] == "none" else c["checkpoints"], margin_capture=c["capture_margin"], dtype=c["dtype"],
+        checkpoints=None if c["checkpoints"] == "none" else c["checkpoints"],
+        margin_capture=c["capture_margin"], dtype=c["dtype"],
         nominal_angle=math.radians(c["angle"]), nominal_speed=c["speed"],
         nominal_mass=mass, nominal_density=density)
     params = impact_params(math.radians(c["angle"]), c["speed"], mass, density,

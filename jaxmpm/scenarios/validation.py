@@ -14,8 +14,17 @@ from ..grid import Grid
 from ..materials import LinearElastic, lame
 from ..mpm import mpm_model
 from ..state import init_state, particles
-from .base import (Parameter, Scenario, Setup, at_least, common_parameters, poissons_ratio,
-                   positive, register, steps_and_stride)
+from .base import (
+    Parameter,
+    Scenario,
+    Setup,
+    at_least,
+    common_parameters,
+    poissons_ratio,
+    positive,
+    register,
+    steps_and_stride,
+)
 
 
 def _finish(cfg, grid, materials, x, v, volume, material, body_id, bodies, boundaries=()):
