@@ -18,10 +18,11 @@ Valles + Phobos/Deimos loss:
   devices (``--xla_force_host_platform_device_count=2``), each in its own process
   (target <= 6x one run; compare with the one run of the one-device process).
 * step: one coupled MPM step 300 steps into the seed-scale impact, per step over 20 steps
-  (after compilation, best of 5): the primal; forward mode over 3 random state tangents
-  with JAX's own rule and the fused one (``MPM(jvp="fused")``); value and gradient of a
-  scalar of the state with JAX's own reverse mode and the hand-written adjoint
-  (``MPM(vjp="fused")``), both without checkpointing.
+  (after compilation, the five timed in turn, best and median of 5 rounds): the primal;
+  forward mode over 3 random state tangents with JAX's own rule and the fused one
+  (``MPM(jvp="fused")``); value and gradient of a scalar of the state with JAX's own
+  reverse mode and the hand-written adjoint (``MPM(vjp="fused")``), both without
+  checkpointing.
 * gradient norm against the simulated horizon (MPM duration) at a coarse spacing, to show
   where gradients stop being informative.
 
@@ -164,14 +165,13 @@ def steps(spacing: float, k: int = 20, into: int = 300) -> list[dict]:
               jvp3(dataclasses.replace(model, jvp="fused"))),
              ("value + grad, JAX's reverse mode", grad(model)),
              ("value + grad, hand-written adjoint", grad(dataclasses.replace(model, vjp="fused")))]
-    rows, base = [], None
-    for name, f in cases:
-        ms = _timed(f, x0, repeats=5) * 1e3 / k
-        base = base or ms
-        rows.append({"what": f"coupled step: {name}", "spacing_m": spacing,
-                     "particles": int(x0[0].shape[0]), "ms_per_step": round(ms, 2),
-                     "ratio": round(ms / base, 2)})
-    return rows
+    timed = _interleaved([f for _, f in cases], x0, repeats=5)
+    base, base_med = timed[0]
+    return [{"what": f"coupled step: {name}", "spacing_m": spacing,
+             "particles": int(x0[0].shape[0]), "ms_per_step": round(t * 1e3 / k, 2),
+             "median_ms": round(med * 1e3 / k, 2), "ratio": round(t / base, 2),
+             "median_ratio": round(med / base_med, 2)}
+            for (name, _), (t, med) in zip(cases, timed)]
 
 
 def horizon(spacing: float, durations) -> list[dict]:
