@@ -13,10 +13,11 @@ Valles + Phobos/Deimos loss:
   Memory is XLA's own account of the
   compiled program (``memory_analysis``: arguments + outputs + temporaries), which is what
   the derivative adds; peak RSS of the process is also recorded.
-* ensemble: ``inference.ensemble`` of 8 members against one run: on one device vmapped
-  and one member after another (``chunk=1``, the CPU default), and split over 2 CPU
-  devices (``--xla_force_host_platform_device_count=2``), each in its own process
-  (target <= 6x one run; compare with the one run of the one-device process).
+* ensemble: ``inference.ensemble`` of 8 members against one run (the two in turn, best
+  of 2 rounds each): on one device vmapped and one member after another (``chunk=1``,
+  the CPU default), and split over 2 CPU devices
+  (``--xla_force_host_platform_device_count=2``), each in its own process (target <= 6x
+  one run; compare with the one run of the one-device process).
 * step: one coupled MPM step 300 steps into the seed-scale impact, per step over 20 steps
   (after compilation, the five timed in turn, best and median of 5 rounds): the primal;
   forward mode over 3 random state tangents with JAX's own rule and the fused one
@@ -209,13 +210,10 @@ def ensemble(spacing: float, members: int, chunk) -> dict:
     cfg = setup.cfg
     x0 = inf.as_vector(setup.params)
     one = jax.jit(lambda x: inf.summary(gz.simulate(inf.with_values(setup.params, x), cfg)))
-    t_one = _timed(one, x0, repeats=1)
     xs = np.stack([x0 * np.array([1 + 0.02 * k, 1 - 0.01 * k, 1 + 0.05 * k])
                    for k in range(members)])
-    inf.ensemble(xs, cfg, setup.params, chunk=chunk)  # compile
-    t = time.perf_counter()
-    inf.ensemble(xs, cfg, setup.params, chunk=chunk)
-    t_ens = time.perf_counter() - t
+    (t_one, _), (t_ens, _) = _interleaved(
+        (one, lambda x: inf.ensemble(xs, cfg, setup.params, chunk=chunk)), x0, repeats=2)
     return {"what": f"ensemble of {members}", "devices": jax.device_count(),
             "chunk": "vmap" if chunk is None else chunk,
             "spacing_m": spacing, "one_run_s": round(t_one, 2), "ensemble_s": round(t_ens, 2),
