@@ -35,24 +35,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import resource
 import subprocess
 import sys
 import time
-
-
-def _timed(f, *args, repeats=2):
-    import jax
-
-    jax.block_until_ready(f(*args))  # compile + warm up
-    best = math.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def _memory(f, *args) -> int:

@@ -97,7 +97,7 @@ def sharded_map(fn, xs: np.ndarray, devices=None, chunk: int | str | None = "aut
     after another: ``jax.lax.map(batch_size=chunk)``); None vmaps a device's whole share.
     "auto": 1 on CPUs, where one simulation already keeps the cores busy and a vmapped
     batch of adaptive solves steps until its slowest member is done (8 members on 2 cores:
-    vmapped 8-9.6x one run, one after another 7.5-8.5x; over 2 host devices 5.2-6.0x,
+    vmapped 8-9.2x one run, one after another 7.5-8.5x; over 2 host devices 5.2-6.0x,
     measured), the whole share on accelerators.
     """
     devices = list(devices or jax.local_devices())

@@ -97,7 +97,8 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
     step = state.step
     s = _active_stencil(stencil(g, p.x), active)
     # H's independent entries only: 3 of 9 per particle-node to store and read back
-    # (value and gradient of 20 seed-scale steps 18.3 -> 18.0 ms a step, measured together)
+    # (value and gradient of 20 seed-scale steps 18.3 -> 18.0 ms a step, measured together;
+    # marginal, and the largest array materialised here is a third of its size)
     H = stencil_hessian_pairs(g, p.x)  # the inactive particles' cotangents are masked below
     # once: fused into their readers, the stencil and the stored state would be recomputed
     # and re-read for every particle-node channel
