@@ -134,18 +134,6 @@ def stencil(grid: Grid, x: Float[Array, "n dim"]) -> Stencil:
     return Stencil(index=index, N=N, dN=dN)
 
 
-def stencil_hessian(grid: Grid, x: Float[Array, "n dim"]) -> Float[Array, "n k dim dim"]:
-    """Second derivatives ``d^2 N_ip / dx_a dx_b`` of the shape functions (within a cell:
-    zero on the diagonal, ``dfac_a dfac_b prod_{d != a, b} fac_d`` off it).  The tangent
-    of the gradients for a displacement ``dx`` is ``H . dx`` (forward mode, :mod:`.forward`)."""
-    dim = grid.dim
-    _, fac, dfac = _factors(grid, x)
-    zero = jnp.zeros_like(fac[..., 0])
-    rows = [jnp.stack([zero if a == b else dfac[..., a] * dfac[..., b] * jnp.prod(
-        fac[..., _others(dim, a, b)], axis=-1) for b in range(dim)], -1) for a in range(dim)]
-    return jnp.stack(rows, -2)
-
-
 def hessian_pairs(dim: int) -> list[tuple[int, int]]:
     """The axis pairs ``a < b`` of the shape functions' second derivatives that can be
     non-zero (within a cell ``H_aa = 0`` and ``H_ab = H_ba``)."""
@@ -153,13 +141,27 @@ def hessian_pairs(dim: int) -> list[tuple[int, int]]:
 
 
 def stencil_hessian_pairs(grid: Grid, x: Float[Array, "n dim"]) -> Float[Array, "n k pairs"]:
-    """:func:`stencil_hessian`'s independent entries, ``H_ab`` for the pairs of
-    :func:`hessian_pairs`: 3 numbers per particle-node in 3D instead of 9 (the arrays that
-    read them are memory-bound)."""
+    """The independent second derivatives of the shape functions, ``H_ab = dfac_a dfac_b
+    prod_{d != a, b} fac_d`` for the pairs of :func:`hessian_pairs`: 3 numbers per
+    particle-node in 3D instead of 9 (the adjoint's arrays that read them are memory-bound)."""
     _, fac, dfac = _factors(grid, x)
     return jnp.stack([dfac[..., a] * dfac[..., b] * jnp.prod(fac[..., _others(grid.dim, a, b)],
                                                              axis=-1)
                       for a, b in hessian_pairs(grid.dim)], -1)
+
+
+def stencil_hessian(grid: Grid, x: Float[Array, "n dim"]) -> Float[Array, "n k dim dim"]:
+    """Second derivatives ``d^2 N_ip / dx_a dx_b`` of the shape functions, the full matrix
+    of :func:`stencil_hessian_pairs` (zero on the diagonal within a cell, symmetric).  The
+    tangent of the gradients for a displacement ``dx`` is ``H . dx`` (forward mode,
+    :mod:`.forward`)."""
+    dim = grid.dim
+    Hp = stencil_hessian_pairs(grid, x)
+    zero = jnp.zeros_like(Hp[..., 0])
+    H = [[zero] * dim for _ in range(dim)]
+    for i, (a, b) in enumerate(hessian_pairs(dim)):
+        H[a][b] = H[b][a] = Hp[..., i]
+    return jnp.stack([jnp.stack(row, -1) for row in H], -2)
 
 
 def hessian_apply(Hp, u, dim: int):
