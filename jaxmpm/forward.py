@@ -21,6 +21,9 @@ Tangents of the shape functions for a displacement ``dx`` (trilinear, within a c
 ``dN_ip = grad N_ip . dx_p`` and ``d grad N_ip = H_ip dx_p`` with ``H`` the second
 derivatives (:func:`jaxmpm.grid.stencil_hessian`).
 
+Tangents of the model's parameters (materials, strength, body force, boundaries) are
+handed to ``jax.jvp`` of the step instead (the fused rule carries the state's only).
+
 Forward mode only: reverse mode through this rule is not possible (``custom_vmap`` has no
 transpose); use ``MPM(jvp="autodiff")`` (the default) for ``grad``.  Equal to
 ``jax.jvp`` of the autodiff step to round-off (``tests/test_forward.py``).
@@ -37,7 +40,6 @@ import numpy as np
 from jax.custom_batching import custom_vmap
 from jax.custom_derivatives import SymbolicZero
 
-from .errors import ConfigError
 from .grid import g2p, p2g, stencil, stencil_hessian
 from .materials import voigt_to_tensor
 from .state import Particles, State
@@ -65,16 +67,25 @@ def _no_tangent(a):
 
 
 def _instantiate(t):
-    return jnp.zeros(t.shape, t.dtype) if isinstance(t, SymbolicZero) else t
+    if not isinstance(t, SymbolicZero):
+        return t
+    return np.zeros(t.shape, t.dtype) if t.dtype == jax.dtypes.float0 else jnp.zeros(t.shape,
+                                                                                    t.dtype)
 
 
 def _fused_jvp(static, primals, tangents):
     arrays, state, active = primals
     if not all(isinstance(t, SymbolicZero) for t in
                jax.tree.leaves(tangents[0], is_leaf=lambda t: isinstance(t, SymbolicZero))):
-        raise ConfigError("jvp = 'fused' differentiates the MPM step with respect to the state "
-                          "only; for derivatives with respect to the model's parameters "
-                          "(materials, body force, boundaries) use jvp = 'autodiff'")
+        # tangents of the model's parameters (materials, body force, boundaries): the fused
+        # rule is written for the state's; JAX's own rule differentiates everything
+        from .mpm import _step
+
+        def f(arrays, state):
+            return _step(eqx.combine(arrays, static), state, active)
+
+        return jax.jvp(f, (arrays, state), jax.tree.map(
+            _instantiate, tangents[:2], is_leaf=lambda t: isinstance(t, SymbolicZero)))
     dp = tangents[1].particles
     t = tuple(_instantiate(getattr(dp, f)) for f in _FIELDS)
 

@@ -41,11 +41,11 @@ from . import approach as ap
 from .boundary import ReflectingSphere
 from .capture import CAPTURED, CLASS_ESCAPED, CLASS_REIMPACTED, Criteria, capture_weight, classify
 from .constants import SI
-from .errors import require
+from .errors import ConfigError, require
 from .forces import PointMassGravity
 from .gravity import ESCAPED, REIMPACTED, PlanetGravity, fly, kdk
 from .grid import Grid
-from .loop import trajectory
+from .loop import repeated, trajectory
 from .materials import LinearElastic
 from .mpm import MPM, step
 from .plasticity import DruckerPrager
@@ -205,12 +205,33 @@ class Patch(NamedTuple):
     s_edges: np.ndarray
     w_edges: np.ndarray
     top_sub: float  # sub-spacing of the top layer [m]
+    row: np.ndarray  # particle row (index into :func:`patch_rows`) of each particle
+
+
+def patch_rows(cfg: GrazingConfig) -> tuple[tuple[int, int, int], ...]:
+    """``(layer, j, k)`` of every particle row, top down: row ``j`` of the ``k`` rows that
+    cut layer ``layer`` (``k = max(1, round(thickness / spacing))``, so that every layer
+    exists)."""
+    return tuple((i, j, max(1, round(t / cfg.spacing))) for i, (_, t) in enumerate(cfg.layers)
+                 for j in range(max(1, round(t / cfg.spacing))))
+
+
+def row_depths(cfg: GrazingConfig, thickness, xp=np):
+    """Depth of the centre of every particle row and the rows' thicknesses [m] for layer
+    thicknesses ``thickness`` (NumPy, or ``xp=jnp``: traced and differentiable)."""
+    tops, top = [], 0.0
+    for i in range(len(cfg.layers)):
+        tops.append(top)
+        top = top + thickness[i]
+    rows = patch_rows(cfg)
+    return (xp.stack([tops[i] + (j + 0.5) * thickness[i] / k for i, j, k in rows]),
+            xp.stack([thickness[i] / k for i, _, k in rows]))
 
 
 @functools.lru_cache(maxsize=8)
 def patch(cfg: GrazingConfig) -> Patch:
     """The layered curved slab: columns on a (s, w) lattice of ``spacing``, each layer cut
-    into ``max(1, round(thickness / spacing))`` particle rows so that every layer exists."""
+    into particle rows (:func:`patch_rows`)."""
     R, h = SI["mars_radius"], cfg.spacing
     ns, nw = max(1, round(cfg.length / h)), max(1, round(cfg.width / h))
     s_edges = -cfg.upstream * cfg.length + h * np.arange(ns + 1)
@@ -218,22 +239,18 @@ def patch(cfg: GrazingConfig) -> Patch:
     sc, wc = 0.5 * (s_edges[1:] + s_edges[:-1]), 0.5 * (w_edges[1:] + w_edges[:-1])
     S, W = np.meshgrid(sc, wc, indexing="ij")
     names = material_names(cfg)
-    rows, depth = [], 0.0
-    for name, t in cfg.layers:
-        k = max(1, round(t / h))
-        for j in range(k):
-            rows.append((depth + (j + 0.5) * t / k, t / k, names.index(name)))
-        depth += t
-    xs, vols, mats, bins = [], [], [], []
-    for d, dr, m in rows:
-        r = np.full(S.shape, R - d)
-        xs.append(_surface_point(S, W, r, R).reshape(-1, 3))
-        vols.append(np.full(S.size, h * h * dr * ((R - d) / R) ** 2))
-        mats.append(np.full(S.size, m))
+    depth, dr = row_depths(cfg, np.array([t for _, t in cfg.layers]))
+    xs, vols, mats, bins, row_ids = [], [], [], [], []
+    for r, (i, _, _) in enumerate(patch_rows(cfg)):
+        d = depth[r]
+        xs.append(_surface_point(S, W, np.full(S.shape, R - d), R).reshape(-1, 3))
+        vols.append(np.full(S.size, h * h * dr[r] * ((R - d) / R) ** 2))
+        mats.append(np.full(S.size, names.index(cfg.layers[i][0])))
         bins.append(np.arange(S.size))
-    top_sub = rows[0][1]
+        row_ids.append(np.full(S.size, r))
     return Patch(np.concatenate(xs), np.concatenate(vols), np.concatenate(mats).astype(np.int32),
-                 np.concatenate(bins).astype(np.int32), (ns, nw), s_edges, w_edges, top_sub)
+                 np.concatenate(bins).astype(np.int32), (ns, nw), s_edges, w_edges, float(dr[0]),
+                 np.concatenate(row_ids).astype(np.int32))
 
 
 def material_names(cfg: GrazingConfig) -> tuple[str, ...]:
@@ -313,45 +330,192 @@ def strength_for(cfg: GrazingConfig, dtype) -> DruckerPrager | None:
     return DruckerPrager(*zip(*(STRENGTH[n] for n in material_names(cfg))), dtype=dtype)
 
 
-def model_for(cfg: GrazingConfig, jvp: str = "autodiff", vjp: str = "autodiff") -> MPM:
+def model_for(cfg: GrazingConfig, jvp: str = "autodiff", vjp: str = "autodiff",
+              props: Properties | None = None) -> MPM:
     """The MPM model of the impact zone (``jvp``, ``vjp``: see :class:`jaxmpm.MPM`;
-    ``simulate`` uses the fused rules)."""
+    ``simulate`` uses the fused rules), with the materials of ``props`` if given."""
     dtype = jnp.dtype(cfg.dtype)
     R = SI["mars_radius"]
     with jax.ensure_compile_time_eval():
         centre = jnp.asarray([0.0, 0.0, -R], dtype)
-        mats = materials(cfg, dtype)
-        strength = strength_for(cfg, dtype)
+        if props is None:
+            mats, strength = materials(cfg, dtype), strength_for(cfg, dtype)
+            bottom = R - cfg.thickness
+        else:
+            mats, strength = props.elastic, props.strength
+            bottom = R - cfg.thickness - jnp.sum(props.layers - jnp.asarray(
+                [t for _, t in cfg.layers], props.layers.dtype))
     grid = grid_for(cfg)
     return MPM(grid=grid, materials=mats, body_force=PointMassGravity(centre, SI["mars_gm"], dtype),
-               boundaries=(ReflectingSphere(centre, R - cfg.thickness, dtype),),
+               boundaries=(ReflectingSphere(centre, bottom, dtype),),
                dt=stable_dt(cfg), mass_cutoff=1e-9 * float(
                    np.min(patch(cfg).volume) * min(MATERIALS[n][2] for n in mats.names)),
                scheme="musl", checks=True, strength=strength, jvp=jvp, vjp=vjp)
 
 
-def _geostatic(cfg, x, material, dtype):
-    """Lithostatic initial stress: vertical stress from the weight of the layers above,
-    horizontal ``K0 = nu / (1 - nu)`` of it, in the local radial frame."""
-    R, g = SI["mars_radius"], SI["mars_gm"] / SI["mars_radius"] ** 2
-    names = material_names(cfg)
-    r = np.linalg.norm(x + np.array([0.0, 0.0, R]), axis=-1)
-    depth = R - r
-    sv = np.zeros(len(x))
+def _lithostatic(depth, n, rho, thickness, nu, xp=np):
+    """Voigt stress from the weight of the layers above (densities ``rho``, thicknesses
+    ``thickness``, top down) at ``depth``: vertical ``sigma_v`` along the local radial unit
+    ``n``, horizontal ``K0 sigma_v`` with ``K0 = nu / (1 - nu)``."""
+    g = SI["mars_gm"] / SI["mars_radius"] ** 2
+    sv = xp.zeros(depth.shape, depth.dtype)
     top = 0.0
-    for name, t in cfg.layers:
-        rho = MATERIALS[name][2]
-        inside = np.clip(depth - top, 0.0, t)
-        sv -= rho * g * inside
-        top += t
-    nu = np.array([MATERIALS[n][1] for n in names])[material]
+    for i in range(len(thickness)):
+        sv = sv - rho[i] * g * xp.clip(depth - top, 0.0, thickness[i])
+        top = top + thickness[i]
     sh = nu / (1 - nu) * sv
-    n = (x + np.array([0.0, 0.0, R])) / r[:, None]
-    sig = sh[:, None, None] * (np.eye(3) - n[:, :, None] * n[:, None, :]) + \
+    sig = sh[:, None, None] * (xp.eye(3, dtype=n.dtype) - n[:, :, None] * n[:, None, :]) + \
         sv[:, None, None] * n[:, :, None] * n[:, None, :]
-    voigt = np.stack([sig[:, 0, 0], sig[:, 1, 1], sig[:, 2, 2], sig[:, 1, 2], sig[:, 2, 0],
-                      sig[:, 0, 1]], -1)
-    return jnp.asarray(voigt, dtype)
+    return xp.stack([sig[:, 0, 0], sig[:, 1, 1], sig[:, 2, 2], sig[:, 1, 2], sig[:, 2, 0],
+                     sig[:, 0, 1]], -1)
+
+
+def _radial(x):
+    """Depth below the surface and the outward radial unit vector of site-frame points."""
+    R = SI["mars_radius"]
+    rc = x + np.array([0.0, 0.0, R])
+    r = np.linalg.norm(rc, axis=-1)
+    return R - r, rc / r[:, None]
+
+
+def _geostatic(cfg, x, material, dtype):
+    """Lithostatic initial stress of the table's materials (see :func:`_lithostatic`)."""
+    names = material_names(cfg)
+    depth, n = _radial(x)
+    rho = [MATERIALS[name][2] for name, _ in cfg.layers]
+    nu = np.array([MATERIALS[m][1] for m in names])[material]
+    return jnp.asarray(_lithostatic(depth, n, rho, [t for _, t in cfg.layers], nu), dtype)
+
+
+class Properties(eqx.Module):
+    """The materials and the layering of a run as differentiable arrays, for ``simulate``'s
+    ``properties=`` (fits of material constants and layer thicknesses, by reverse mode).
+
+    Attributes:
+        elastic: E, nu, rho, one row per material of :func:`material_names` (the layers',
+            then the impactor's and its cores').
+        strength: the Drucker-Prager table, the same rows (None with ``strength="elastic"``).
+        layers: thickness [m] of each layer of ``cfg.layers``, top down.  Each layer keeps
+            its number of particle rows (from the configuration's thicknesses): the rows
+            move, thin or thicken with it, and so do their masses and lithostatic stress;
+            the reflecting sphere moves with the patch's bottom.
+
+    Values are checked (with the parameter and its valid range) wherever they are concrete
+    when ``simulate`` is traced: built by :func:`properties`, passed eagerly, or closed
+    over.  Traced values (the ones being differentiated or vmapped) are checked in the
+    run: a thickness <= 0, a patch below the grid, NaNs and the CFL condition stop it.
+    """
+
+    elastic: LinearElastic
+    strength: DruckerPrager | None
+    layers: Float[Array, " layers"]
+
+
+def properties(cfg: GrazingConfig, dtype=None) -> Properties:
+    """The configuration's own properties (the material tables, ``cfg.layers``)."""
+    dtype = jnp.dtype(dtype or cfg.dtype)
+    return Properties(elastic=materials(cfg, dtype), strength=strength_for(cfg, dtype),
+                      layers=jnp.asarray([t for _, t in cfg.layers], dtype))
+
+
+def _concrete(a):
+    try:
+        return np.asarray(a)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+
+
+def check_properties(cfg: GrazingConfig, props: Properties) -> None:
+    """Refuse properties that do not fit ``cfg`` or the run (shapes always; values where
+    they are concrete, i.e. before anything is traced), with the parameter and valid range."""
+
+    if not isinstance(props, Properties):
+        raise ConfigError(f"properties must be a jaxmpm.grazing.Properties (from "
+                          f"grazing.properties(cfg)), got {type(props).__name__}")
+    names = material_names(cfg)
+    require(props.elastic.names == names, "properties.elastic names", props.elastic.names,
+            f"the configuration's materials {names}, in that order")
+    for f in ("youngs_modulus", "poissons_ratio", "density"):
+        require(jnp.shape(getattr(props.elastic, f)) == (len(names),), f"properties.elastic.{f} "
+                "shape", jnp.shape(getattr(props.elastic, f)), f"({len(names)},), one per material")
+    if cfg.strength == "elastic":
+        require(props.strength is None, "properties.strength", type(props.strength).__name__,
+                "None for strength = 'elastic'")
+    else:
+        require(isinstance(props.strength, DruckerPrager), "properties.strength",
+                type(props.strength).__name__, f"a DruckerPrager table for strength = "
+                f"{cfg.strength!r}")
+        for f in ("cohesion", "friction", "yield_max", "tension"):
+            require(jnp.shape(getattr(props.strength, f)) == (len(names),),
+                    f"properties.strength.{f} shape", jnp.shape(getattr(props.strength, f)),
+                    f"({len(names)},), one per material")
+    require(jnp.shape(props.layers) == (len(cfg.layers),), "properties.layers shape",
+            jnp.shape(props.layers), f"({len(cfg.layers)},), one thickness per layer")
+    with jax.ensure_compile_time_eval():  # concrete values are checked even under a trace
+        _check_property_values(cfg, props, names)
+
+
+def _check_property_values(cfg, props, names):
+    from .mpm import MAX_COURANT
+
+    el = [_concrete(getattr(props.elastic, f)) for f in ("youngs_modulus", "poissons_ratio",
+                                                          "density")]
+    if all(a is not None for a in el):
+        # its checks (E > 0, nu in (-1, 0.5), rho > 0), then the time step's
+        cp = np.asarray(LinearElastic(*el, names=names).p_wave_speed())
+        limit = MAX_COURANT * cfg.dx / stable_dt(cfg)
+        i = int(np.argmax(cp))
+        require(cp[i] + cfg.nominal_speed < limit, f"p-wave speed of {names[i]} "
+                "(properties.elastic)", f"{cp[i]:.6g} m/s", f"< {limit - cfg.nominal_speed:.6g} "
+                "m/s: dx / dt of the configuration's time step (set from its own materials) "
+                "less the nominal impact speed, the CFL condition; lower courant to allow "
+                "stiffer or lighter materials")
+    if props.strength is not None:
+        st = [_concrete(getattr(props.strength, f)) for f in ("cohesion", "friction",
+                                                              "yield_max", "tension")]
+        if all(a is not None for a in st):
+            DruckerPrager(*st)  # its checks
+    t = _concrete(props.layers)
+    if t is not None:
+        for (name, _), ti in zip(cfg.layers, t):
+            require(np.isfinite(ti) and ti > 0, f"properties.layers ({name} thickness)",
+                    float(ti), "> 0 [m]")
+        # the patch's bottom (the reflecting sphere) under every column must be on the grid
+        depth0, n = _radial(patch(cfg).x)
+        bottom = patch(cfg).x - n * (float(np.sum(t)) - depth0)[:, None]
+        inside = np.asarray(grid_for(cfg).contains(bottom))
+        require(bool(inside.all()), "properties.layers (total thickness)", float(t.sum()),
+                f"at most about {cfg.thickness + cfg.margin * cfg.dx:g} m, so that the "
+                f"patch's bottom stays on the MPM grid, which is sized from cfg.layers "
+                f"({cfg.thickness:g} m) with {cfg.margin} free cells of {cfg.dx:g} m")
+
+
+def _patch_state(cfg: GrazingConfig, props: Properties, dtype):
+    """Positions, volumes, masses and lithostatic stress of the patch particles for
+    ``props`` (differentiable in them; exactly the configuration's patch for its own)."""
+    p = patch(cfg)
+    R = SI["mars_radius"]
+    t = eqx.error_if(props.layers.astype(dtype), ~jnp.all(props.layers > 0),
+                     "jaxmpm: a layer thickness in properties.layers is <= 0")
+    t0 = np.array([t for _, t in cfg.layers])
+    d0, dr0 = row_depths(cfg, t0)
+    # depth is linear in the thicknesses: the change of each row's depth and thickness
+    dd, ddr = (a[p.row] for a in row_depths(cfg, t - jnp.asarray(t0, dtype), jnp))
+    depth0, n = _radial(p.x)
+
+    def c(a):
+        return jnp.asarray(a, dtype)
+
+    x = c(p.x) - c(n) * dd[:, None]
+    # a row's volume scales with its thickness and with r^2 (the columns' solid angle)
+    volume = c(p.volume) * (1.0 + ddr / c(dr0[p.row])) * (1.0 - dd / c(R - d0[p.row])) ** 2
+    rho = props.elastic.density.astype(dtype)
+    mass = volume * rho[p.material]
+    layer_ids = np.array([material_names(cfg).index(name) for name, _ in cfg.layers])
+    stress = _lithostatic(c(depth0) + dd, c(n), rho[layer_ids],
+                          [t[i] for i in range(len(cfg.layers))],
+                          props.elastic.poissons_ratio.astype(dtype)[p.material], jnp)
+    return x, volume, mass, stress
 
 
 class Start(NamedTuple):
@@ -361,10 +525,12 @@ class Start(NamedTuple):
     n_patch: int
 
 
-def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None) -> Start:
+def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None,
+            props: Properties | None = None) -> Start:
     """Patch at rest (geostatic stress) and the impactor at zone entry, in the site frame.
 
-    ``adjoint``: the diffrax adjoint of the approach (``diffrax.ForwardMode()`` for jvp)."""
+    ``adjoint``: the diffrax adjoint of the approach (``diffrax.ForwardMode()`` for jvp);
+    ``props``: materials and layering (:class:`Properties`; None: the configuration's)."""
     dtype = jnp.dtype(cfg.dtype)
     R = SI["mars_radius"]
     p = patch(cfg)
@@ -383,16 +549,23 @@ def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None) -> Start:
     mat_i = impactor_materials(cfg)
     # the cores are denser: particle masses follow the material densities, scaled so that
     # the impactor has the requested mass (bulk density = mass / volume)
-    rho = jnp.asarray([MATERIALS[n][2] for n in material_names(cfg)])[mat_i]
+    rho_all = (jnp.asarray([MATERIALS[n][2] for n in material_names(cfg)]) if props is None
+               else props.elastic.density)
+    rho = rho_all[mat_i]
     vol_i = jnp.full(n_i, 4 / 3 * jnp.pi * r_i**3 / n_i)
     m_i = params.mass * rho / jnp.sum(rho)
-    rho_layers = np.array([MATERIALS[n][2] for n in material_names(cfg)])
-    x = jnp.concatenate([jnp.asarray(p.x), xi]).astype(dtype)
+    if props is None:
+        rho_layers = np.array([MATERIALS[n][2] for n in material_names(cfg)])
+        xp, vp, mp = jnp.asarray(p.x), jnp.asarray(p.volume), jnp.asarray(
+            p.volume * rho_layers[p.material])
+        sp = _geostatic(cfg, p.x, p.material, jnp.float64)
+    else:
+        xp, vp, mp, sp = _patch_state(cfg, props, dtype)
+    x = jnp.concatenate([xp.astype(dtype), xi.astype(dtype)])
     v = jnp.concatenate([jnp.zeros_like(jnp.asarray(p.x)), jnp.broadcast_to(v_site, (n_i, 3))])
-    mass = jnp.concatenate([jnp.asarray(p.volume * rho_layers[p.material]), m_i])
-    volume = jnp.concatenate([jnp.asarray(p.volume), vol_i])
-    stress = jnp.concatenate([_geostatic(cfg, p.x, p.material, jnp.float64),
-                              jnp.zeros((n_i, 6))])
+    mass = jnp.concatenate([mp.astype(dtype), m_i.astype(dtype)])
+    volume = jnp.concatenate([vp.astype(dtype), vol_i.astype(dtype)])
+    stress = jnp.concatenate([sp.astype(dtype), jnp.zeros((n_i, 6), dtype)])
     parts = Particles(x=x, v=v.astype(dtype), mass=mass.astype(dtype),
                       volume=volume.astype(dtype), stress=stress.astype(dtype),
                       material=jnp.concatenate([jnp.asarray(p.material), jnp.asarray(mat_i)]))
@@ -401,6 +574,10 @@ def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None) -> Start:
     x = eqx.error_if(x, ~jnp.all(grid.contains(xi.astype(dtype))),
                      "jaxmpm: the impactor at zone entry lies outside the MPM grid; raise "
                      "height or zone_radius, or move the nominal parameters closer")
+    if props is not None:
+        x = eqx.error_if(x, ~jnp.all(grid.contains(x[:len(p.x)])),
+                         "jaxmpm: the patch's bottom lies below the MPM grid (properties.layers "
+                         "thicker than the configuration's layers by more than the grid margin)")
     st = eqx.tree_at(lambda q: q.particles.x, st, x)
     phase = jnp.zeros(x.shape[0], jnp.int32)
     return Start(Coupled(st, phase), a.entry_time, axes, len(p.x))
@@ -521,21 +698,33 @@ def control_state(cfg: GrazingConfig) -> dict[str, np.ndarray]:
     import concurrent.futures
 
     def run():
-        start = initial(cfg.nominal(), cfg)
-        n_patch = start.n_patch
-        c = start.coupled
-        c = eqx.tree_at(lambda q: q.phase, c, c.phase.at[n_patch:].set(LANDED))
-        model = model_for(cfg)
-        final = jax.jit(lambda c: jax.lax.fori_loop(0, n_steps(cfg),
-                                                    lambda i, c: coupled_step(model, c), c))(c)
+        final, n_patch = control_run(cfg)
         return {"x": np.asarray(final.state.particles.x[:n_patch]),
                 "phase": np.asarray(final.phase[:n_patch]),
-                "surface": np.asarray(_surface(cfg, final, n_patch)[0]),
-                "smooth_surface": np.asarray(smooth_surface(cfg, final.state.particles.x,
-                                                            final.phase, n_patch))}
+                **{k: np.asarray(v) for k, v in control_surfaces(cfg, final, n_patch).items()}}
 
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         return pool.submit(run).result()
+
+
+def control_run(cfg: GrazingConfig, props: Properties | None = None, jvp: str = "autodiff",
+                vjp: str = "autodiff", checkpoints=None) -> tuple[Coupled, int]:
+    """The control run (the patch alone, the impactor's particles held as landed): its final
+    state and the number of patch particles.  Jitted when ``props`` is None (the cached
+    :func:`control_state`); traced as part of ``simulate`` for other properties."""
+    start = initial(cfg.nominal(), cfg, props=props)
+    n_patch = start.n_patch
+    c = start.coupled
+    c = eqx.tree_at(lambda q: q.phase, c, c.phase.at[n_patch:].set(LANDED))
+    model = model_for(cfg, jvp, vjp, props)
+    run = repeated(lambda c: coupled_step(model, c), n_steps(cfg), checkpoints, light_step=True)
+    return (jax.jit(run)(c) if props is None else run(c)), n_patch
+
+
+def control_surfaces(cfg: GrazingConfig, final: Coupled, n_patch: int) -> dict[str, Array]:
+    """Hard ("surface") and smooth ("smooth_surface") top altitude per trench bin."""
+    return {"surface": _surface(cfg, final, n_patch)[0],
+            "smooth_surface": smooth_surface(cfg, final.state.particles.x, final.phase, n_patch)}
 
 
 def control_surface(cfg: GrazingConfig) -> np.ndarray:
@@ -584,23 +773,25 @@ def smooth_surface(cfg: GrazingConfig, x, phase, n_patch: int):
     return (ref + T * jnp.log(acc[:-1] + floor)).reshape(ns, nw)
 
 
-def smooth_depth(cfg: GrazingConfig, c: Coupled, n_patch: int):
+def smooth_depth(cfg: GrazingConfig, c: Coupled, n_patch: int, control=None):
     """Excavation depth per trench bin, smooth in the particle positions: the control's
     smooth surface minus this state's, through a softplus at temperature ``T`` (see
-    :func:`smooth_surface`; zero-biased on untouched ground, where both agree)."""
+    :func:`smooth_surface`; zero-biased on untouched ground, where both agree).
+    ``control``: :func:`control_surfaces` of another control run (None: the cached one)."""
     T = 0.5 * (cfg.trench_threshold or 0.5 * patch(cfg).top_sub)
     top = smooth_surface(cfg, c.state.particles.x, c.phase, n_patch)
-    top0 = jnp.asarray(control_state(cfg)["smooth_surface"], top.dtype)
+    top0 = jnp.asarray((control or control_state(cfg))["smooth_surface"], top.dtype)
     return T * jax.nn.softplus((top0 - top) / T) - T * np.log(2.0)
 
 
-def trench(cfg: GrazingConfig, c: Coupled, n_patch: int) -> Trench:
-    """The trench of state ``c`` against the control surface (see :func:`control_surface`)."""
+def trench(cfg: GrazingConfig, c: Coupled, n_patch: int, control=None) -> Trench:
+    """The trench of state ``c`` against the control surface (see :func:`control_surface`;
+    ``control``: :func:`control_surfaces` of another control run)."""
     p = patch(cfg)
     s_edges, w_edges = trench_bins(cfg)
     ns, nw = len(s_edges) - 1, len(w_edges) - 1
     bin_size = float(s_edges[1] - s_edges[0])
-    top0 = jnp.asarray(control_surface(cfg))
+    top0 = jnp.asarray(control_surface(cfg) if control is None else control["surface"])
     top1, b, alt, resting = _surface(cfg, c, n_patch)
     depth = jnp.maximum(top0 - top1, 0.0)
     # material on top: the particle whose altitude is the column maximum
@@ -635,7 +826,7 @@ def trench(cfg: GrazingConfig, c: Coupled, n_patch: int) -> Trench:
                   w_centres=jnp.asarray(0.5 * (w_edges[1:] + w_edges[:-1])), width=width,
                   length=length, max_depth=jnp.max(depth), volume=jnp.sum(depth) * area,
                   ice_exposed_area=jnp.sum(dug & (top_mat == ice)).astype(depth.dtype) * area,
-                  soft_volume=soft, smooth_depth=smooth_depth(cfg, c, n_patch))
+                  soft_volume=soft, smooth_depth=smooth_depth(cfg, c, n_patch, control))
 
 
 class Ejecta(NamedTuple):
@@ -742,23 +933,39 @@ def gravity_for(cfg: GrazingConfig) -> PlanetGravity:
     return PlanetGravity(j2=SI["mars_j2"] if cfg.j2 else 0.0)
 
 
-def simulate(params: ImpactParams, cfg: GrazingConfig, forward_mode: bool = False) -> Outcome:
+def simulate(params: ImpactParams, cfg: GrazingConfig, forward_mode: bool = False,
+             properties: Properties | None = None) -> Outcome:
     """The whole grazing impact as one pure function of ``params`` (see the module doc).
 
     ``forward_mode=True`` makes the diffrax solves forward-differentiable and uses the MPM
     step's fused forward rule (:mod:`jaxmpm.forward`), for ``jax.jvp`` and ``jacfwd``, the
     default for a few parameters; otherwise reverse mode applies, through the step's
     hand-written adjoint (:mod:`jaxmpm.adjoint`) and ``cfg.checkpoints``.
+
+    ``properties`` (:class:`Properties`, from :func:`properties`) makes the materials'
+    constants and the layer thicknesses inputs too, for fits of many parameters (reverse
+    mode; forward mode works but costs one tangent per parameter).  The control run that
+    the trench is measured against then runs with them, inside this function (about one
+    more MPM phase of the patch): the patch's own settling depends on them.  None: the
+    configuration's tables and its cached control run.
     """
     import diffrax
 
+    if properties is not None:
+        check_properties(cfg, properties)
     adjoint = diffrax.ForwardMode() if forward_mode else None
-    start = initial(params, cfg, adjoint)
-    model = model_for(cfg, jvp="fused" if forward_mode else "autodiff",
-                      vjp="autodiff" if forward_mode else "fused")
+    start = initial(params, cfg, adjoint, properties)
+    rules = dict(jvp="fused" if forward_mode else "autodiff",
+                 vjp="autodiff" if forward_mode else "fused")
+    checkpoints = None if forward_mode else cfg.checkpoints
+    model = model_for(cfg, props=properties, **rules)
     run = trajectory(lambda c: coupled_step(model, c), n_steps(cfg), budget,
-                     checkpoints=None if forward_mode else cfg.checkpoints, light_step=True)
+                     checkpoints=checkpoints, light_step=True)
     final, hist = run(start.coupled)
-    tr = trench(cfg, final, start.n_patch)
+    control = None
+    if properties is not None:
+        control = control_surfaces(cfg, *control_run(cfg, properties, checkpoints=checkpoints,
+                                                     **rules))
+    tr = trench(cfg, final, start.n_patch, control)
     ej = ejecta(cfg, start, final, gravity_for(cfg), adjoint=adjoint)
     return Outcome(trench=tr, ejecta=ej, budget=hist, final=final, entry_time=start.entry_time)

@@ -143,19 +143,32 @@ def test_fused_rule_is_musl_only():
         dataclasses.replace(model, jvp="reverse")
 
 
-def test_fused_rule_refuses_model_parameter_tangents(case):
-    """Material constants are not differentiated by the fused rule: asking is an error,
-    not a silently dropped tangent."""
+def test_fused_rule_hands_model_parameter_tangents_to_autodiff(case):
+    """Tangents of material constants (what simulate's properties= differentiates) go to
+    JAX's own rule: the same derivative as the autodiff step, alone and mixed with state
+    tangents, under jvp and jacfwd; not a silently dropped tangent."""
     import equinox as eqx
 
-    from jaxmpm.errors import ConfigError
-
     model, fused, state, on, _ = case
+    E = model.materials.youngs_modulus
 
-    def f(E):
-        m = eqx.tree_at(lambda q: q.materials.youngs_modulus, fused, E)
-        return M.step(m, state, active=on).particles.x
+    def f(m0):
+        def g(E, v):
+            m = eqx.tree_at(lambda q: q.materials.youngs_modulus, m0, E)
+            s = eqx.tree_at(lambda q: q.particles.v, state, v)
+            # two steps: E enters the stress at once and the positions a step later
+            s = repeated(lambda s: M.step(m, s, active=on), 2)(s)
+            return jnp.concatenate([s.particles.x.ravel(), s.particles.stress.ravel() / 1e9])
+        return g
 
-    E = fused.materials.youngs_modulus
-    with pytest.raises(ConfigError, match="jvp = 'autodiff'"):
-        jax.jvp(f, (E,), (E,))
+    v = state.particles.v
+    tangents = (E * 1e-2, jnp.zeros_like(v)), (E * 1e-2, v * 1e-3)
+    for t in tangents:
+        want = jax.jvp(f(model), (E, v), t)[1]
+        got = jax.jit(lambda E, v, t: jax.jvp(f(fused), (E, v), t)[1])(E, v, t)
+        assert float(jnp.max(jnp.abs(want))) > 0
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * float(
+            jnp.max(jnp.abs(want))))
+    jf = jax.jit(jax.jacfwd(lambda E: f(fused)(E, v)))(E)
+    np.testing.assert_allclose(jf, jax.jacfwd(lambda E: f(model)(E, v))(E), rtol=1e-12,
+                               atol=1e-12 * float(jnp.max(jnp.abs(jf))))
