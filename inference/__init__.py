@@ -27,6 +27,7 @@ from .losses import (
                   profiles,
                   trench_residuals,
 )
+from .properties import PropertyFit, fit_properties, with_entries
 from .targets import (
                   DEIMOS,
                   PHOBOS,
@@ -44,7 +45,8 @@ from .uncertainty import Laplace, gauss_newton, landscape, laplace, plot_slice
 
 __all__ = ["ensemble", "ensemble_plot", "ensemble_read", "grid", "isotropic_angles", "random",
            "sharded_map", "summary", "FitResult", "Transform", "as_vector", "with_values", "fit",
-           "objective", "perturbed_starts", "residual_fn",
+           "objective", "perturbed_starts", "residual_fn", "PropertyFit", "fit_properties",
+           "with_entries",
            "Weights", "loss", "orbit_residuals", "outcome_residuals", "profiles",
            "trench_residuals", "from_profiles", "DEIMOS", "PHOBOS", "TARGETS", "Moon",
            "OrbitTarget", "Target", "TrenchTarget", "named", "phobos_deimos", "scaled",

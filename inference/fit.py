@@ -167,12 +167,14 @@ def _optimizer(name, learning_rate, clip, steps):
 class _Writer:
     """The fit's HDF5 file, appended to every iteration (flushed: nothing lost)."""
 
-    def __init__(self, path, target, cfg, info):
+    def __init__(self, path, target, cfg, info, names=NAMES, units=UNITS, kind="fit"):
         self.f = h5py.File(path, "w")
-        self.f.attrs.update(schema_version=SCHEMA, kind="fit", target=target.name, **info)
+        self.f.attrs.update(schema_version=SCHEMA, kind=kind, target=target.name, **info)
         self.f.attrs["config"] = repr(dataclasses.asdict(cfg))
-        self.f.attrs["parameter_names"] = list(NAMES)
-        self.f.attrs["parameter_units"] = list(UNITS)
+        self.f.attrs["parameter_names"] = list(names)
+        self.f.attrs["parameter_units"] = list(units)
+        self.units = ", ".join(units)
+        self.n = len(names)
         if target.trench is not None:
             g = self.f.create_group("target/trench")
             for k in ("s", "width", "depth"):
@@ -188,10 +190,10 @@ class _Writer:
 
     def start(self, k):
         g = self.f.create_group(f"starts/{k}")
-        for name, shape in (("x", (3,)), ("grad", (3,)), ("loss", ()), ("u", (3,)),
-                            ("time", ())):
+        n = (self.n,)
+        for name, shape in (("x", n), ("grad", n), ("loss", ()), ("u", n), ("time", ())):
             d = g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype="f8")
-            d.attrs["units"] = {"x": "rad, m/s, kg", "grad": "loss per (rad, m/s, kg)",
+            d.attrs["units"] = {"x": self.units, "grad": f"loss per ({self.units})",
                                "loss": "1", "u": "1", "time": "s"}[name]
         self.g = g
 

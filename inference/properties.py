@@ -1,0 +1,164 @@
+"""Fit material constants and layer thicknesses (:class:`jaxmpm.grazing.Properties`) to a
+target, by reverse mode: the many-parameter fits that reverse mode with checkpointing is for.
+
+Each fitted entry is positive and searched as ``v = v0 exp(u)`` from its starting value
+``v0``; Adam with global-norm clipping, guarded by ``optax.apply_if_finite``, as
+:func:`inference.fit`.  The gradient is ``jax.grad`` through ``simulate(...,
+properties=...)`` with the configuration's checkpointing ("sqrt" when none is set, so that
+memory stays bounded).  Every iteration's values, loss and gradient go to HDF5 as they are
+computed (``out=``; the layout of a fit file, ``kind = "fit-properties"``, one start).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxmpm import grazing as gz
+from jaxmpm.errors import ConfigError
+
+from .fit import _compiled, _optimizer, _progress, _Writer
+from .losses import Weights, loss
+from .targets import Target
+
+#: Fittable fields: where they live in Properties, and their units.  Poisson's ratio is
+#: bounded on both sides and is not offered.
+FIELDS = {"youngs_modulus": ("elastic", "Pa"), "density": ("elastic", "kg/m^3"),
+          "cohesion": ("strength", "Pa"), "friction": ("strength", "1"),
+          "yield_max": ("strength", "Pa"), "tension": ("strength", "Pa"),
+          "layers": (None, "m")}
+
+
+class PropertyFit(NamedTuple):
+    properties: gz.Properties  # the best iteration's
+    loss: float
+    names: tuple[str, ...]  # "field:material" (or "layers:layer") of each fitted value
+    history: dict  # "x" (iters, k) values, "loss", "grad" (w.r.t. the values)
+
+
+def _index(cfg: gz.GrazingConfig, field: str, which: str) -> int:
+    if field not in FIELDS:
+        raise ConfigError(f"property field = {field!r} is invalid: must be one of "
+                          f"{tuple(FIELDS)}")
+    if field == "layers":
+        names = tuple(n for n, _ in cfg.layers)
+    else:
+        names = gz.material_names(cfg)
+    if which not in names:
+        raise ConfigError(f"{field} of {which!r} is invalid: must be one of {names}")
+    if FIELDS[field][0] == "strength" and cfg.strength == "elastic":
+        raise ConfigError(f"{field} is invalid with strength = 'elastic' (no strength table)")
+    return names.index(which)
+
+
+def _getter(field):
+    group = FIELDS[field][0]
+    return lambda q: getattr(q if group is None else getattr(q, group), field)
+
+
+def with_entries(props: gz.Properties, free, values) -> gz.Properties:
+    """``props`` with the entries ``free`` (``(field, index)`` pairs) set to ``values``."""
+    for (field, i), v in zip(free, values):
+        get = _getter(field)
+        props = eqx.tree_at(get, props, get(props).at[i].set(v.astype(get(props).dtype)))
+    return props
+
+
+def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParams,
+                   free, *, start: gz.Properties | None = None, steps: int = 30,
+                   learning_rate: float = 0.05, clip: float = 1.0,
+                   weights: Weights = Weights(), tol: float = 0.0, out: str | None = None,
+                   progress: bool = True) -> PropertyFit:
+    """Fit the entries ``free`` of the properties to ``target`` at impact ``params``.
+
+    Args:
+        free: ``(field, name)`` pairs, e.g. ``[("layers", "ice"), ("cohesion", "soil")]``:
+            a field of :data:`FIELDS` and a material (or, for ``layers``, a layer) of the
+            configuration.
+        start: the starting properties (default the configuration's, :func:`properties`).
+        learning_rate: Adam's, in the log of each value (0.05: 5 % per step at most).
+        out: HDF5 path written as the fit goes.
+    """
+    if not (isinstance(steps, int) and steps >= 1):
+        raise ConfigError(f"steps = {steps!r} is invalid: must be an integer >= 1")
+    if not learning_rate > 0:
+        raise ConfigError(f"learning_rate = {learning_rate!r} is invalid: must be > 0")
+    if not clip > 0:
+        raise ConfigError(f"clip = {clip!r} is invalid: must be > 0")
+    free = tuple(tuple(f) for f in free)
+    if not free:
+        raise ConfigError("free = () is invalid: name at least one (field, name) pair")
+    idx = tuple((field, _index(cfg, field, which)) for field, which in free)
+    if len(set(idx)) != len(idx):
+        raise ConfigError(f"free = {free!r} is invalid: an entry is named twice")
+    start = start if start is not None else gz.properties(cfg)
+    gz.check_properties(cfg, start)
+    v0 = np.array([float(_getter(f)(start)[i]) for f, i in idx])
+    if not np.all(v0 > 0):
+        bad = int(np.argmin(v0 > 0))
+        raise ConfigError(f"start {free[bad][0]} of {free[bad][1]!r} = {v0[bad]!r} is invalid: "
+                          "must be > 0 (values are fitted in their logarithm)")
+    if cfg.checkpoints is None:
+        cfg = dataclasses.replace(cfg, checkpoints="sqrt")
+    names = tuple(f"{f}:{w}" for f, w in free)
+    units = tuple(FIELDS[f][1] for f, _ in free)
+
+    def value(u):
+        q = with_entries(start, idx, jnp.asarray(v0) * jnp.exp(u))
+        return loss(gz.simulate(params, cfg, properties=q), cfg, target, weights)
+
+    opt = _optimizer("adam", learning_rate, clip, steps)
+    vg, update = _compiled(value, opt, "adam")
+    writer = _Writer(out, target, cfg, {"optimizer": "adam", "mode": "reverse",
+                                        "learning_rate": learning_rate, "clip": clip,
+                                        "steps": steps}, names, units,
+                     kind="fit-properties") if out else None
+    rows = {"x": [], "loss": [], "grad": []}
+    best = (np.inf, None)
+    try:
+        if writer:
+            writer.start(0)
+        u = jnp.zeros(len(idx))
+        with jax.numpy_dtype_promotion("standard"):
+            state = opt.init(u)
+        bar = _progress(progress, steps, "fit properties")
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            val, g = vg(u)
+            x = v0 * np.exp(np.asarray(u))
+            gx = np.asarray(g) / x  # d loss / d v = (d loss / d u) / v
+            rows["x"].append(x)
+            rows["loss"].append(float(val))
+            rows["grad"].append(gx)
+            if writer:
+                writer.append(x=x, grad=gx, loss=float(val), u=np.asarray(u),
+                              time=time.perf_counter() - t0)
+            if np.isfinite(val) and val < best[0]:
+                best = (float(val), x)
+            if bar is not None:
+                bar.set_postfix(loss=f"{float(val):.4g}")
+                bar.update()
+            if val <= tol:
+                break
+            u, state = update(u, state, val, g)
+        if bar is not None:
+            bar.close()
+    except BaseException:
+        if writer:
+            writer.close()
+        raise
+    if best[1] is None:
+        raise FloatingPointError("every iteration gave a non-finite loss")
+    props = with_entries(start, idx, jnp.asarray(best[1]))
+    if writer:
+        writer.f.create_group("best").attrs["loss"] = best[0]
+        writer.f["best/x"] = best[1]
+        writer.close()
+    return PropertyFit(properties=props, loss=best[0], names=names,
+                       history={k: np.asarray(v) for k, v in rows.items()})
