@@ -202,3 +202,54 @@ def plot_ensemble_file(path, out_dir) -> list[str]:
 
     xs, res = read_ens(path)
     return plot_ens(xs, res, out_dir)
+
+
+def info_properties(path, f) -> int:
+    """``jaxmpm info`` of an :func:`inference.fit_properties` file."""
+    a = f.attrs
+    names, units = list(a["parameter_names"]), list(a["parameter_units"])
+    print(f"file:        {path} (schema {int(a['schema_version'])}, fit of properties)")
+    print(f"target:      {a['target']}   adam, reverse-mode gradients, {int(a['steps'])} steps")
+    g = f["starts/0"]
+    n = g["loss"].shape[0]
+    if n == 0:
+        print("iterations:  none finished")
+    else:
+        print(f"iterations:  {n}, loss {g['loss'][0]:.4g} -> {g['loss'][-1]:.4g}")
+        for k, (name, unit) in enumerate(zip(names, units)):
+            print(f"  {name + ':':<24} {g['x'][0, k]:.6g} -> {g['x'][-1, k]:.6g} [{unit}]")
+    if "best" in f:
+        x = f["best/x"][...]
+        print(f"best:        loss {float(f['best'].attrs['loss']):.4g}: " + ", ".join(
+            f"{name} {v:.6g} {unit}" for name, v, unit in zip(names, x, units)))
+    else:
+        print("best:        (fit not finished)")
+    return 0
+
+
+def plot_properties(path, out_dir) -> list[str]:
+    """Loss and each fitted value (relative to its start) against the iteration."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with h5py.File(path, "r") as f:
+        g = f["starts/0"]
+        loss, x = g["loss"][...], g["x"][...]
+        names = list(f.attrs["parameter_names"])
+        target = f.attrs["target"]
+    it = np.arange(len(loss))
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    axs[0].semilogy(it, loss)
+    axs[0].set(xlabel="iteration", ylabel="loss")
+    for k, name in enumerate(names):
+        if len(x):
+            axs[1].plot(it, x[:, k] / x[0, k], label=name)
+    axs[1].set(xlabel="iteration", ylabel="value / start")
+    axs[1].legend()
+    fig.suptitle(f"fit of properties to {target}: loss and paths")
+    out = os.path.join(out_dir, "fit_properties_paths.png")
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return [out]

@@ -126,10 +126,11 @@ def cmd_info(args) -> int:
     from .io import read
 
     with read(args.file) as f:
-        if f.attrs.get("kind") in ("fit", "ensemble"):
+        if f.attrs.get("kind") in ("fit", "ensemble", "fit-properties"):
             from inference import cli as icli
 
-            return (icli.info if f.attrs["kind"] == "fit" else icli.info_ensemble)(args.file, f)
+            return {"fit": icli.info, "ensemble": icli.info_ensemble,
+                    "fit-properties": icli.info_properties}[f.attrs["kind"]](args.file, f)
         if f.attrs.get("kind", "mpm") == "orbits":
             return _info_orbits(args.file, f)
         if f.attrs.get("kind", "mpm") == "grazing":
@@ -281,10 +282,11 @@ def cmd_plot(args) -> int:
         raise ConfigError(f"--out = {args.out!r} cannot be written: permission denied")
     with read(args.file) as f:
         kind = f.attrs.get("kind", "mpm")
-    if kind in ("fit", "ensemble"):
+    if kind in ("fit", "ensemble", "fit-properties"):
         from inference import cli as icli
 
-        paths = (icli.plot if kind == "fit" else icli.plot_ensemble_file)(args.file, args.out)
+        paths = {"fit": icli.plot, "ensemble": icli.plot_ensemble_file,
+                 "fit-properties": icli.plot_properties}[kind](args.file, args.out)
     else:
         paths = plot_run(args.file, args.out)
     for p in paths:

@@ -176,10 +176,12 @@ def test_traced_thicknesses_are_checked_in_the_run():
         jax.block_until_ready(f(eqx.tree_at(lambda q: q.layers, BASE, BASE.layers.at[0].set(0.0))))
 
 
-def test_fit_properties_recovers_a_layer_thickness(tmp_path):
+def test_fit_properties_recovers_a_layer_thickness(tmp_path, capsys):
     """A synthetic trench made with the topsoil 30 % thicker: the fit, from the
     configuration's thickness, recovers it within 1 % (measured: 0.3 %, best of 24 Adam
-    iterations at the 16th, loss 2.6e-2 -> 1.3e-5), writing every iteration to HDF5."""
+    iterations at the 16th, loss 2.6e-2 -> 1.3e-5; Adam's last iterates settle in a
+    shallower local minimum near 1.27x, so the best iteration is what is returned), writing
+    every iteration to HDF5, which ``jaxmpm info`` and ``plot`` read."""
     import h5py
 
     p = inf.with_values(SHORT.nominal(), TRUTH)
@@ -200,6 +202,13 @@ def test_fit_properties_recovers_a_layer_thickness(tmp_path):
         np.testing.assert_allclose(f["starts/0/x"][:, 0], h["x"][:, 0])
         np.testing.assert_allclose(f["starts/0/loss"][:], h["loss"])
         assert f["best"].attrs["loss"] == r.loss
+    from jaxmpm.cli import main
+
+    assert main(["info", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "fit of properties" in text and "layers:topsoil" in text and "best:" in text
+    assert main(["plot", str(path), "--out", str(tmp_path / "plots")]) == 0
+    assert (tmp_path / "plots" / "fit_properties_paths.png").stat().st_size > 1000
 
 
 @pytest.mark.parametrize(("free", "kw", "match"), [
