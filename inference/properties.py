@@ -52,8 +52,16 @@ def _index(cfg: gz.GrazingConfig, field: str, which: str) -> int:
         names = gz.material_names(cfg)
     if which not in names:
         raise ConfigError(f"{field} of {which!r} is invalid: must be one of {names}")
+    if names.count(which) > 1:
+        raise ConfigError(f"{field} of {which!r} is ambiguous: the configuration has "
+                          f"{names.count(which)} layers of it")
     if FIELDS[field][0] == "strength" and cfg.strength == "elastic":
         raise ConfigError(f"{field} is invalid with strength = 'elastic' (no strength table)")
+    layers = {n for n, _ in cfg.layers}
+    if field == "density" and which not in layers and not cfg.cores:
+        raise ConfigError(f"density of {which!r} is invalid: only the impactor is made of it, "
+                          "and the impactor's mass and density are ImpactParams (mass, "
+                          "density); fit those with inference.fit")
     return names.index(which)
 
 
@@ -82,28 +90,35 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
             a field of :data:`FIELDS` and a material (or, for ``layers``, a layer) of the
             configuration.
         start: the starting properties (default the configuration's, :func:`properties`).
-        learning_rate: Adam's, in the log of each value (0.05: 5 % per step at most).
+        learning_rate: Adam's, in the log of each value (0.05: steps of about 5 %).
         out: HDF5 path written as the fit goes.
     """
     if not (isinstance(steps, int) and steps >= 1):
         raise ConfigError(f"steps = {steps!r} is invalid: must be an integer >= 1")
-    if not learning_rate > 0:
-        raise ConfigError(f"learning_rate = {learning_rate!r} is invalid: must be > 0")
-    if not clip > 0:
-        raise ConfigError(f"clip = {clip!r} is invalid: must be > 0")
+    for name, v in (("learning_rate", learning_rate), ("clip", clip)):
+        if not (np.isfinite(v) and v > 0):
+            raise ConfigError(f"{name} = {v!r} is invalid: must be a finite number > 0")
+    if not np.isfinite(tol):
+        raise ConfigError(f"tol = {tol!r} is invalid: must be a finite number")
+    if isinstance(free, tuple) and len(free) == 2 and all(isinstance(a, str) for a in free):
+        free = [free]  # one (field, name) pair
     free = tuple(tuple(f) for f in free)
     if not free:
         raise ConfigError("free = () is invalid: name at least one (field, name) pair")
+    if any(len(f) != 2 for f in free):
+        raise ConfigError(f"free = {free!r} is invalid: must be (field, name) pairs, e.g. "
+                          "[('layers', 'ice'), ('cohesion', 'soil')]")
     idx = tuple((field, _index(cfg, field, which)) for field, which in free)
     if len(set(idx)) != len(idx):
         raise ConfigError(f"free = {free!r} is invalid: an entry is named twice")
     start = start if start is not None else gz.properties(cfg)
     gz.check_properties(cfg, start)
     v0 = np.array([float(_getter(f)(start)[i]) for f, i in idx])
-    if not np.all(v0 > 0):
-        bad = int(np.argmin(v0 > 0))
+    ok = np.isfinite(v0) & (v0 > 0)
+    if not np.all(ok):
+        bad = int(np.argmin(ok))
         raise ConfigError(f"start {free[bad][0]} of {free[bad][1]!r} = {v0[bad]!r} is invalid: "
-                          "must be > 0 (values are fitted in their logarithm)")
+                          "must be finite and > 0 (values are fitted in their logarithm)")
     if cfg.checkpoints is None:
         cfg = dataclasses.replace(cfg, checkpoints="sqrt")
     names = tuple(f"{f}:{w}" for f, w in free)
@@ -154,6 +169,8 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
             writer.close()
         raise
     if best[1] is None:
+        if writer:
+            writer.close()
         raise FloatingPointError("every iteration gave a non-finite loss")
     props = with_entries(start, idx, jnp.asarray(best[1]))
     if writer:

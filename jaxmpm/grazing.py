@@ -342,7 +342,10 @@ def model_for(cfg: GrazingConfig, jvp: str = "autodiff", vjp: str = "autodiff",
             mats, strength = materials(cfg, dtype), strength_for(cfg, dtype)
             bottom = R - cfg.thickness
         else:
-            mats, strength = props.elastic, props.strength
+            check_properties(cfg, props)
+            # in the run's dtype (a float64 table would promote the float32 step)
+            mats, strength = jax.tree.map(lambda a: a.astype(dtype),
+                                          (props.elastic, props.strength))
             bottom = R - cfg.thickness - jnp.sum(props.layers - jnp.asarray(
                 [t for _, t in cfg.layers], props.layers.dtype))
     grid = grid_for(cfg)
@@ -393,12 +396,17 @@ class Properties(eqx.Module):
 
     Attributes:
         elastic: E, nu, rho, one row per material of :func:`material_names` (the layers',
-            then the impactor's and its cores').
+            then the impactor's and its cores').  The impactor's mass and bulk density are
+            :class:`ImpactParams`; its materials' densities only share its mass among
+            cores (and enter the CFL check), so without cores they change nothing.
         strength: the Drucker-Prager table, the same rows (None with ``strength="elastic"``).
         layers: thickness [m] of each layer of ``cfg.layers``, top down.  Each layer keeps
             its number of particle rows (from the configuration's thicknesses): the rows
             move, thin or thicken with it, and so do their masses and lithostatic stress;
-            the reflecting sphere moves with the patch's bottom.
+            the reflecting sphere moves with the patch's bottom.  For large changes set
+            ``cfg.layers`` near the values instead, so that rows stay about a spacing thick
+            (at seed scale each layer is one row); the trench threshold and the smoothing
+            temperature also follow ``cfg.layers``.
 
     Values are checked (with the parameter and its valid range) wherever they are concrete
     when ``simulate`` is traced: built by :func:`properties`, passed eagerly, or closed
@@ -412,7 +420,8 @@ class Properties(eqx.Module):
 
 
 def properties(cfg: GrazingConfig, dtype=None) -> Properties:
-    """The configuration's own properties (the material tables, ``cfg.layers``)."""
+    """The configuration's own properties (the material tables, ``cfg.layers``), in
+    ``dtype`` (default the run's; ``simulate`` casts them to it)."""
     dtype = jnp.dtype(dtype or cfg.dtype)
     return Properties(elastic=materials(cfg, dtype), strength=strength_for(cfg, dtype),
                       layers=jnp.asarray([t for _, t in cfg.layers], dtype))
@@ -458,10 +467,20 @@ def check_properties(cfg: GrazingConfig, props: Properties) -> None:
 def _check_property_values(cfg, props, names):
     from .mpm import MAX_COURANT
 
+    def each(group, fields):
+        for f, ok, valid in fields:
+            a = _concrete(getattr(getattr(props, group), f))
+            if a is None:
+                continue
+            for name, v in zip(names, np.asarray(a, np.float64)):
+                require(bool(ok(v)), f"properties.{group}.{f}[{name}]", float(v), valid)
+
+    each("elastic", (("youngs_modulus", lambda v: np.isfinite(v) and v > 0, "> 0 [Pa]"),
+                     ("poissons_ratio", lambda v: -1 < v < 0.5, "in (-1, 0.5)"),
+                     ("density", lambda v: np.isfinite(v) and v > 0, "> 0 [kg/m^3]")))
     el = [_concrete(getattr(props.elastic, f)) for f in ("youngs_modulus", "poissons_ratio",
                                                           "density")]
     if all(a is not None for a in el):
-        # its checks (E > 0, nu in (-1, 0.5), rho > 0), then the time step's
         cp = np.asarray(LinearElastic(*el, names=names).p_wave_speed())
         limit = MAX_COURANT * cfg.dx / stable_dt(cfg)
         i = int(np.argmax(cp))
@@ -471,14 +490,14 @@ def _check_property_values(cfg, props, names):
                 "less the nominal impact speed, the CFL condition; lower courant to allow "
                 "stiffer or lighter materials")
     if props.strength is not None:
-        st = [_concrete(getattr(props.strength, f)) for f in ("cohesion", "friction",
-                                                              "yield_max", "tension")]
-        if all(a is not None for a in st):
-            DruckerPrager(*st)  # its checks
+        each("strength", (("cohesion", lambda v: np.isfinite(v) and v >= 0, ">= 0 [Pa]"),
+                          ("friction", lambda v: np.isfinite(v) and v >= 0, ">= 0 (tan phi)"),
+                          ("yield_max", lambda v: v > 0, "> 0 [Pa] (inf for no cap)"),
+                          ("tension", lambda v: np.isfinite(v) and v >= 0, ">= 0 [Pa]")))
     t = _concrete(props.layers)
     if t is not None:
         for (name, _), ti in zip(cfg.layers, t):
-            require(np.isfinite(ti) and ti > 0, f"properties.layers ({name} thickness)",
+            require(bool(np.isfinite(ti) and ti > 0), f"properties.layers ({name} thickness)",
                     float(ti), "> 0 [m]")
         # the patch's bottom (the reflecting sphere) under every column must be on the grid
         depth0, n = _radial(patch(cfg).x)
@@ -490,13 +509,20 @@ def _check_property_values(cfg, props, names):
                 f"({cfg.thickness:g} m) with {cfg.margin} free cells of {cfg.dx:g} m")
 
 
-def _patch_state(cfg: GrazingConfig, props: Properties, dtype):
+def _patch_state(cfg: GrazingConfig, props: Properties):
     """Positions, volumes, masses and lithostatic stress of the patch particles for
-    ``props`` (differentiable in them; exactly the configuration's patch for its own)."""
+    ``props`` (differentiable in them; exactly the configuration's patch for its own), in
+    float64 when it is enabled (as the configuration's patch), else in the run's dtype."""
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.dtype(cfg.dtype)
     p = patch(cfg)
     R = SI["mars_radius"]
+    el = props.elastic
     t = eqx.error_if(props.layers.astype(dtype), ~jnp.all(props.layers > 0),
-                     "jaxmpm: a layer thickness in properties.layers is <= 0")
+                     "jaxmpm: a layer thickness in properties.layers is <= 0 or NaN")
+    bad = ~(jnp.all(el.youngs_modulus > 0) & jnp.all(el.density > 0)
+            & jnp.all((el.poissons_ratio > -1) & (el.poissons_ratio < 0.5)))
+    t = eqx.error_if(t, bad, "jaxmpm: properties.elastic out of range (E > 0, rho > 0 and nu "
+                     "in (-1, 0.5) per material) or NaN")
     t0 = np.array([t for _, t in cfg.layers])
     d0, dr0 = row_depths(cfg, t0)
     # depth is linear in the thicknesses: the change of each row's depth and thickness
@@ -509,12 +535,12 @@ def _patch_state(cfg: GrazingConfig, props: Properties, dtype):
     x = c(p.x) - c(n) * dd[:, None]
     # a row's volume scales with its thickness and with r^2 (the columns' solid angle)
     volume = c(p.volume) * (1.0 + ddr / c(dr0[p.row])) * (1.0 - dd / c(R - d0[p.row])) ** 2
-    rho = props.elastic.density.astype(dtype)
+    rho = el.density.astype(dtype)
     mass = volume * rho[p.material]
     layer_ids = np.array([material_names(cfg).index(name) for name, _ in cfg.layers])
     stress = _lithostatic(c(depth0) + dd, c(n), rho[layer_ids],
                           [t[i] for i in range(len(cfg.layers))],
-                          props.elastic.poissons_ratio.astype(dtype)[p.material], jnp)
+                          el.poissons_ratio.astype(dtype)[p.material], jnp)
     return x, volume, mass, stress
 
 
@@ -550,7 +576,7 @@ def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None,
     # the cores are denser: particle masses follow the material densities, scaled so that
     # the impactor has the requested mass (bulk density = mass / volume)
     rho_all = (jnp.asarray([MATERIALS[n][2] for n in material_names(cfg)]) if props is None
-               else props.elastic.density)
+               else props.elastic.density.astype(params.mass.dtype))
     rho = rho_all[mat_i]
     vol_i = jnp.full(n_i, 4 / 3 * jnp.pi * r_i**3 / n_i)
     m_i = params.mass * rho / jnp.sum(rho)
@@ -560,7 +586,8 @@ def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None,
             p.volume * rho_layers[p.material])
         sp = _geostatic(cfg, p.x, p.material, jnp.float64)
     else:
-        xp, vp, mp, sp = _patch_state(cfg, props, dtype)
+        check_properties(cfg, props)
+        xp, vp, mp, sp = _patch_state(cfg, props)
     x = jnp.concatenate([xp.astype(dtype), xi.astype(dtype)])
     v = jnp.concatenate([jnp.zeros_like(jnp.asarray(p.x)), jnp.broadcast_to(v_site, (n_i, 3))])
     mass = jnp.concatenate([mp.astype(dtype), m_i.astype(dtype)])
@@ -576,7 +603,7 @@ def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None,
                      "height or zone_radius, or move the nominal parameters closer")
     if props is not None:
         x = eqx.error_if(x, ~jnp.all(grid.contains(x[:len(p.x)])),
-                         "jaxmpm: the patch's bottom lies below the MPM grid (properties.layers "
+                         "jaxmpm: patch particles lie below the MPM grid (properties.layers "
                          "thicker than the configuration's layers by more than the grid margin)")
     st = eqx.tree_at(lambda q: q.particles.x, st, x)
     phase = jnp.zeros(x.shape[0], jnp.int32)

@@ -237,7 +237,7 @@ def _check(model: MPM, p: Particles, active=None) -> Particles:
     # reports the message of the first batch member, which may be a healthy one
     x = eqx.error_if(p.x, ~finite, "jaxmpm: NaN or inf in the particle state; the run is "
                      "unstable (reduce the Courant number or dt, or check the material constants)")
-    x = eqx.error_if(x, courant > MAX_COURANT, (
+    x = eqx.error_if(x, ~(courant <= MAX_COURANT), (  # NaN too (a NaN wave speed)
         f"jaxmpm: CFL condition violated: dt (c_p + max|v|) / dx > {MAX_COURANT} at dt = "
         f"{model.dt:g} s, dx = {model.grid.dx:g} m; particles moved too fast for this dt "
         "(lower the Courant number)"))

@@ -73,6 +73,31 @@ def test_the_configurations_own_properties_reproduce_it():
                                atol=1e-9)
 
 
+def test_float32_runs_take_properties_of_either_precision():
+    """A float32 run (the default dtype) under strict promotion: its own properties, or
+    float64 ones, give the configuration's start and model, to float32 round-off."""
+    cfg = dataclasses.replace(SHORT, dtype="float32")
+    p = cfg.nominal()
+    ref = gz.initial(p, cfg).coupled.state.particles
+    for q in (gz.properties(cfg), gz.properties(cfg, jnp.float64)):
+        got = jax.jit(lambda q: gz.initial(p, cfg, props=q).coupled.state.particles)(q)
+        for f in ("x", "v", "mass", "volume", "stress"):
+            a, b = np.asarray(getattr(got, f)), np.asarray(getattr(ref, f))
+            assert a.dtype == np.float32, f
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6 * np.abs(b).max(), err_msg=f)
+        m = gz.model_for(cfg, props=q)
+        assert m.materials.youngs_modulus.dtype == jnp.float32
+        state = gz.initial(p, cfg, props=q).coupled
+        jax.block_until_ready(jax.jit(lambda c: gz.coupled_step(m, c))(state))
+
+
+def test_the_sphere_follows_the_patch_bottom():
+    q = eqx.tree_at(lambda q: q.layers, BASE, BASE.layers * jnp.asarray([1.2, 0.9, 1.1]))
+    r = float(gz.model_for(SHORT, props=q).boundaries[0].radius)
+    np.testing.assert_allclose(r, SI["mars_radius"] - float(jnp.sum(q.layers)), rtol=1e-15)
+    assert float(gz.model_for(SHORT).boundaries[0].radius) == SI["mars_radius"] - SHORT.thickness
+
+
 def test_lithostatic_stress_and_masses_follow_the_layers():
     """Thicker ice: the rows below sink by the change, the ice rows' masses grow with it,
     and the vertical stress at the soil's top row is the weight of the layers above."""
@@ -144,13 +169,19 @@ def test_forward_and_reverse_agree_over_properties(target):
 @pytest.mark.parametrize(("change", "match"), [
     (lambda q: eqx.tree_at(lambda q: q.layers, q, q.layers[:2]), "properties.layers shape"),
     (lambda q: eqx.tree_at(lambda q: q.layers, q, q.layers.at[1].set(-5.0)), "ice thickness"),
+    (lambda q: eqx.tree_at(lambda q: q.layers, q, q.layers.at[0].set(jnp.nan)),
+     "topsoil thickness"),
+    (lambda q: eqx.tree_at(lambda q: q.elastic.density, q, q.elastic.density.at[1].set(-1.0)),
+     r"properties.elastic.density\[ice\] = -1.0 is invalid: must be > 0"),
     (lambda q: eqx.tree_at(lambda q: q.layers, q, q.layers.at[2].mul(10.0)), "total thickness"),
     (lambda q: eqx.tree_at(lambda q: q.elastic.youngs_modulus, q,
                            q.elastic.youngs_modulus.at[3].mul(1000.0)), "p-wave speed of basalt"),
     (lambda q: eqx.tree_at(lambda q: q.elastic.poissons_ratio, q,
-                           q.elastic.poissons_ratio.at[0].set(0.7)), "poissons_ratio"),
+                           q.elastic.poissons_ratio.at[0].set(0.7)),
+     r"poissons_ratio\[topsoil\] = 0.7 is invalid: must be in \(-1, 0.5\)"),
     (lambda q: eqx.tree_at(lambda q: q.strength.cohesion, q,
-                           q.strength.cohesion.at[0].set(-1.0)), "cohesion"),
+                           q.strength.cohesion.at[0].set(-1.0)),
+     r"properties.strength.cohesion\[topsoil\]"),
     (lambda q: gz.Properties(elastic=gz.materials(dataclasses.replace(
         SHORT, impactor_material="iron"), jnp.float64), strength=q.strength, layers=q.layers),
      "names"),
@@ -189,7 +220,7 @@ def test_fit_properties_recovers_a_layer_thickness(tmp_path, capsys):
     out = jax.jit(lambda p, q: gz.simulate(p, SHORT, properties=q))(p, truth)
     tgt = inf.Target(trench=inf.from_profiles(inf.profiles(out.trench, SHORT)))
     path = tmp_path / "fit.h5"
-    r = inf.fit_properties(tgt, SHORT, p, [("layers", "topsoil")], steps=24,
+    r = inf.fit_properties(tgt, SHORT, p, ("layers", "topsoil"), steps=24,  # one pair
                            learning_rate=0.05, out=str(path), progress=False)
     assert r.names == ("layers:topsoil",)
     h = r.history
@@ -219,6 +250,12 @@ def test_fit_properties_recovers_a_layer_thickness(tmp_path, capsys):
     ([], {}, "at least one"),
     ([("density", "ice")], {"steps": 0}, "steps"),
     ([("density", "ice")], {"learning_rate": -1.0}, "learning_rate"),
+    ([("density", "ice")], {"learning_rate": float("inf")}, "learning_rate"),
+    ([("density", "basalt")], {}, "ImpactParams"),
+    ([("layers", "ice", "soil")], {}, "pairs"),
+    ([("yield_max", "ice")], {"start": eqx.tree_at(
+        lambda q: q.strength.yield_max, BASE, BASE.strength.yield_max.at[1].set(jnp.inf))},
+     "finite"),
 ])
 def test_fit_properties_refuses_bad_input_before_compiling(free, kw, match):
     with pytest.raises(ConfigError, match=match):
