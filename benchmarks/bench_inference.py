@@ -8,7 +8,8 @@ Valles + Phobos/Deimos loss:
 
 * forward: the loss; forward mode: value and ``jacfwd`` over (angle, speed, mass), the
   default for fits (target <= 3x forward); reverse mode: ``grad`` with "sqrt"
-  checkpointing (target <= 4x and bounded memory).  The three are timed in turn,
+  checkpointing (target <= 4x and bounded memory; ``--reverse sqrt,all`` also times
+  every step's input stored, memory linear in the steps).  The three are timed in turn,
   ``--repeats`` rounds (best and median of each; ratios of the bests and of the medians).
   Memory is XLA's own account of the
   compiled program (``memory_analysis``: arguments + outputs + temporaries), which is what
@@ -18,6 +19,9 @@ Valles + Phobos/Deimos loss:
   the CPU default), and split over 2 CPU devices
   (``--xla_force_host_platform_device_count=2``), each in its own process (target <= 6x
   one run; compare with the one run of the one-device process).
+* properties: the loss with the materials and layer thicknesses as inputs
+  (``simulate(properties=...)``, which runs the control run inside) and its reverse-mode
+  gradient over all of them ("sqrt"), against the loss with the configuration's own.
 * step: one coupled MPM step 300 steps into the seed-scale impact, per step over 20 steps
   (after compilation, the five timed in turn, best and median of 5 rounds): the primal;
   forward mode over 3 random state tangents with JAX's own rule and the fused one
@@ -66,7 +70,7 @@ def _interleaved(fs, *args, repeats=1):
     return [(min(t), statistics.median(t)) for t in times]
 
 
-def derivatives(spacing: float, repeats: int) -> list[dict]:
+def derivatives(spacing: float, repeats: int, reverse=("sqrt",)) -> list[dict]:
     import jax
     import numpy as np
 
@@ -82,19 +86,21 @@ def derivatives(spacing: float, repeats: int) -> list[dict]:
     u = jax.numpy.asarray(tf.unbounded(inf.as_vector(setup.params)))
     value = jax.jit(objective(target, cfg, setup.params, tf))
     fwd = jax.jit(jax.value_and_grad(objective(target, cfg, setup.params, tf, mode="forward")))
-    rcfg = dataclasses.replace(cfg, checkpoints="sqrt")
-    rev = jax.jit(jax.value_and_grad(objective(target, rcfg, setup.params, tf, mode="reverse")))
+    revs = [jax.jit(jax.value_and_grad(objective(
+        target, dataclasses.replace(cfg, checkpoints=c), setup.params, tf, mode="reverse")))
+        for c in reverse]
     n = len(gz.patch(cfg).x) + cfg.impactor_particles
     rows = []
-    (t_val, med_val), *timed = _interleaved((value, fwd, rev), u, repeats=repeats)
+    (t_val, med_val), *timed = _interleaved((value, fwd, *revs), u, repeats=repeats)
     m_val = _memory(value, u)
     base = {"spacing_m": spacing, "particles": n,
             "mpm_steps": gz.n_steps(cfg)}
     rows.append({**base, "what": "forward (loss)", "seconds": round(t_val, 2),
                  "median_s": round(med_val, 2), "repeats": repeats,
                  "memory_mb": round(m_val / 2**20, 1)})
-    for name, f, (t, med) in (("forward mode (value + jacfwd, 3 params)", fwd, timed[0]),
-                              ("reverse mode (value + grad, sqrt checkpoints)", rev, timed[1])):
+    named = [("forward mode (value + jacfwd, 3 params)", fwd)] + [
+        (f"reverse mode (value + grad, {c} checkpoints)", f) for c, f in zip(reverse, revs)]
+    for (name, f), (t, med) in zip(named, timed):
         m = _memory(f, u)
         g = np.asarray(f(u)[1])
         rows.append({**base, "what": name, "seconds": round(t, 2), "median_s": round(med, 2),
@@ -105,6 +111,46 @@ def derivatives(spacing: float, repeats: int) -> list[dict]:
     gf, gr = np.asarray(rows[1]["grad_u"]), np.asarray(rows[2]["grad_u"])
     rows.append({**base, "what": "forward vs reverse gradient",
                  "max_rel_diff": float(np.max(np.abs(gf - gr)) / np.max(np.abs(gf)))})
+    return rows
+
+
+def properties(spacing: float, repeats: int) -> list[dict]:
+    """The loss with the materials and layers as inputs (``simulate(properties=...)``, which
+    adds the control run) and its reverse-mode gradient over every one of them."""
+    import jax
+    import numpy as np
+
+    import inference as inf
+    import jaxmpm.scenarios as S
+    from jaxmpm import grazing as gz
+
+    setup = S.get("grazing-mars").build(spacing=spacing)
+    cfg = dataclasses.replace(setup.cfg, checkpoints="sqrt")
+    target = inf.named("valles+phobos-deimos")
+    props = gz.properties(cfg)
+
+    def loss(q):
+        return inf.loss(gz.simulate(setup.params, cfg, properties=q), cfg, target)
+
+    plain = jax.jit(lambda q: inf.loss(gz.simulate(setup.params, cfg), cfg, target))
+    value = jax.jit(loss)
+    grad = jax.jit(jax.value_and_grad(loss))
+    (t0, m0), (t1, m1), (t2, m2) = _interleaved((plain, value, grad), props, repeats=repeats)
+    k = sum(np.size(a) for a in jax.tree.leaves(props))
+    g = grad(props)[1]
+    base = {"spacing_m": spacing, "mpm_steps": gz.n_steps(cfg), "parameters": k}
+    rows = [{**base, "what": "forward (loss), configuration's properties", "seconds": round(t0, 2),
+             "median_s": round(m0, 2), "memory_mb": round(_memory(plain, props) / 2**20, 1)},
+            {**base, "what": "forward (loss), properties as inputs (+ control run)",
+             "seconds": round(t1, 2), "median_s": round(m1, 2), "time_ratio": round(t1 / t0, 2),
+             "memory_mb": round(_memory(value, props) / 2**20, 1)},
+            {**base, "what": f"reverse mode over all {k} properties (value + grad, sqrt)",
+             "seconds": round(t2, 2), "median_s": round(m2, 2),
+             "ratio_to_properties_forward": round(t2 / t1, 2),
+             "median_ratio": round(m2 / m1, 2),
+             "memory_mb": round(_memory(grad, props) / 2**20, 1),
+             "finite": bool(all(np.all(np.isfinite(a)) for a in jax.tree.leaves(g))),
+             "grad_layers": np.asarray(g.layers).tolist()}]
     return rows
 
 
@@ -213,9 +259,13 @@ def main():
     ap.add_argument("--spacing", type=float, default=36e3)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--members", type=int, default=8)
+    ap.add_argument("--reverse", default="sqrt",
+                    help="reverse-mode checkpointing to time, comma-separated: sqrt, all, or "
+                    "an int (treeverse checkpoints); default sqrt, the bounded-memory one")
     ap.add_argument("--horizon-spacing", type=float, default=60e3)
     ap.add_argument("--durations", type=float, nargs="*", default=[50.0, 150.0, 300.0, 600.0])
-    ap.add_argument("--only", choices=("derivatives", "step", "ensemble", "horizon"))
+    ap.add_argument("--only", choices=("derivatives", "properties", "step", "ensemble",
+                                       "horizon"))
     ap.add_argument("--child-ensemble", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--chunk", default="1", help=argparse.SUPPRESS)
     ap.add_argument("--out")
@@ -234,7 +284,11 @@ def main():
                 f.write(json.dumps(r) + "\n")
 
     if args.only in (None, "derivatives"):
-        for r in derivatives(args.spacing, args.repeats):
+        reverse = tuple(int(c) if c.isdigit() else c for c in args.reverse.split(","))
+        for r in derivatives(args.spacing, args.repeats, reverse):
+            emit(r)
+    if args.only in (None, "properties"):
+        for r in properties(args.spacing, args.repeats):
             emit(r)
     if args.only in (None, "step"):
         for r in steps(args.spacing):
