@@ -283,40 +283,23 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
                                         "learning_rate": learning_rate, "clip": clip,
                                         "steps": steps}) if out else None
     history, best = [], (np.inf, None, -1)
+
+    def postfix(value, x):
+        return {"loss": f"{value:.4g}", "angle": f"{math.degrees(x[0]):.2f}",
+                "speed": f"{x[1]:.0f}", "mass": f"{x[2]:.3g}"}
+
     try:
         for k, u0 in enumerate(us):
             if writer:
                 writer.start(k)
-            u = jnp.asarray(u0)
-            with jax.numpy_dtype_promotion("standard"):
-                state = opt.init(u)
-            rows = {"x": [], "loss": [], "grad": []}
-            bar = _progress(progress, steps, f"fit start {k + 1}/{len(us)}")
-            t0 = time.perf_counter()
-            for it in range(steps):
-                value, g = vg(u)
-                x = np.asarray(tf.physical(u))
-                # gradient w.r.t. the physical parameters: g_u = J^T g_x, J diagonal
-                gx = np.asarray(g) / np.diag(np.asarray(phys_jac(u)))
-                rows["x"].append(x)
-                rows["loss"].append(float(value))
-                rows["grad"].append(gx)
-                if writer:
-                    writer.append(x=x, grad=gx, loss=float(value), u=np.asarray(u),
-                                  time=time.perf_counter() - t0)
-                if np.isfinite(value) and value < best[0]:
-                    best = (float(value), x, k)
-                if bar is not None:
-                    bar.set_postfix(loss=f"{float(value):.4g}",
-                                    angle=f"{math.degrees(x[0]):.2f}",
-                                    speed=f"{x[1]:.0f}", mass=f"{x[2]:.3g}")
-                    bar.update()
-                if value <= tol:
-                    break
-                u, state = update(u, state, value, g)
-            if bar is not None:
-                bar.close()
-            history.append({k2: np.asarray(v) for k2, v in rows.items()})
+            # gradient w.r.t. the physical parameters: g_u = J^T g_x, J diagonal
+            rows, (value, x) = _iterate(
+                vg, update, opt, u0, steps, tol, lambda u: np.asarray(tf.physical(u)),
+                lambda u, g: np.asarray(g) / np.diag(np.asarray(phys_jac(u))), writer,
+                _progress(progress, steps, f"fit start {k + 1}/{len(us)}"), postfix)
+            if value < best[0]:
+                best = (value, x, k)
+            history.append(rows)
     except BaseException:
         if writer:
             writer.close()
@@ -328,6 +311,38 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
     if writer:
         writer.close(result)
     return result
+
+
+def _iterate(vg, update, opt, u0, steps, tol, physical, grad_physical, writer, bar, postfix):
+    """One start of a fit: ``steps`` optimiser updates from ``u0`` (unbounded), each
+    iteration's physical values, loss and gradient recorded (and written, flushed); returns
+    the rows and the best finite (loss, values)."""
+    u = jnp.asarray(u0)
+    with jax.numpy_dtype_promotion("standard"):
+        state = opt.init(u)
+    rows = {"x": [], "loss": [], "grad": []}
+    best = (np.inf, None)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        value, g = vg(u)
+        x, gx = physical(u), grad_physical(u, g)
+        rows["x"].append(x)
+        rows["loss"].append(float(value))
+        rows["grad"].append(gx)
+        if writer:
+            writer.append(x=x, grad=gx, loss=float(value), u=np.asarray(u),
+                          time=time.perf_counter() - t0)
+        if np.isfinite(value) and value < best[0]:
+            best = (float(value), x)
+        if bar is not None:
+            bar.set_postfix(**postfix(float(value), x))
+            bar.update()
+        if value <= tol:
+            break
+        u, state = update(u, state, value, g)
+    if bar is not None:
+        bar.close()
+    return {k: np.asarray(v) for k, v in rows.items()}, best
 
 
 def _compiled(f, opt, optimizer):

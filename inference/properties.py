@@ -12,18 +12,16 @@ computed (``out=``; the layout of a fit file, ``kind = "fit-properties"``, one s
 from __future__ import annotations
 
 import dataclasses
-import time
 from typing import NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxmpm import grazing as gz
 from jaxmpm.errors import ConfigError
 
-from .fit import _compiled, _optimizer, _progress, _Writer
+from .fit import _compiled, _iterate, _optimizer, _progress, _Writer
 from .losses import Weights, loss
 from .targets import Target
 
@@ -134,36 +132,15 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
                                         "learning_rate": learning_rate, "clip": clip,
                                         "steps": steps}, names, units,
                      kind="fit-properties") if out else None
-    rows = {"x": [], "loss": [], "grad": []}
-    best = (np.inf, None)
     try:
         if writer:
             writer.start(0)
-        u = jnp.zeros(len(idx))
-        with jax.numpy_dtype_promotion("standard"):
-            state = opt.init(u)
-        bar = _progress(progress, steps, "fit properties")
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            val, g = vg(u)
-            x = v0 * np.exp(np.asarray(u))
-            gx = np.asarray(g) / x  # d loss / d v = (d loss / d u) / v
-            rows["x"].append(x)
-            rows["loss"].append(float(val))
-            rows["grad"].append(gx)
-            if writer:
-                writer.append(x=x, grad=gx, loss=float(val), u=np.asarray(u),
-                              time=time.perf_counter() - t0)
-            if np.isfinite(val) and val < best[0]:
-                best = (float(val), x)
-            if bar is not None:
-                bar.set_postfix(loss=f"{float(val):.4g}")
-                bar.update()
-            if val <= tol:
-                break
-            u, state = update(u, state, val, g)
-        if bar is not None:
-            bar.close()
+        # d loss / d v = (d loss / d u) / v
+        rows, best = _iterate(vg, update, opt, np.zeros(len(idx)), steps, tol,
+                              lambda u: v0 * np.exp(np.asarray(u)),
+                              lambda u, g: np.asarray(g) / (v0 * np.exp(np.asarray(u))), writer,
+                              _progress(progress, steps, "fit properties"),
+                              lambda value, x: {"loss": f"{value:.4g}"})
     except BaseException:
         if writer:
             writer.close()
@@ -177,5 +154,4 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
         writer.f.create_group("best").attrs["loss"] = best[0]
         writer.f["best/x"] = best[1]
         writer.close()
-    return PropertyFit(properties=props, loss=best[0], names=names,
-                       history={k: np.asarray(v) for k, v in rows.items()})
+    return PropertyFit(properties=props, loss=best[0], names=names, history=rows)
