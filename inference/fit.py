@@ -215,6 +215,15 @@ class _Writer:
         self.f.close()
 
 
+def check_target(target: Target, cfg: gz.GrazingConfig) -> None:
+    """Refuse a trench target longer than the patch (it could never be matched)."""
+    if target.trench is not None and target.trench.extent() > cfg.length:
+        raise ConfigError(
+            f"target {target.trench.name}: length {target.trench.extent() / 1e3:.0f} km does "
+            f"not fit the patch (length = {cfg.length / 1e3:.0f} km): raise length, or scale "
+            "the target (inference.scaled)")
+
+
 def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0) -> list[np.ndarray]:
     """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (relative ``spread`` on the
     speed above escape and the log mass, and on the angle), clipped to the bounds."""
@@ -257,11 +266,7 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
         raise ConfigError(f"learning_rate = {learning_rate!r} is invalid: must be > 0")
     if not clip > 0:
         raise ConfigError(f"clip = {clip!r} is invalid: must be > 0")
-    if target.trench is not None and target.trench.extent() > cfg.length:
-        raise ConfigError(
-            f"target {target.trench.name}: length {target.trench.extent() / 1e3:.0f} km does "
-            f"not fit the patch (length = {cfg.length / 1e3:.0f} km): raise length, or scale "
-            "the target (inference.scaled)")
+    check_target(target, cfg)
     if isinstance(starts, gz.ImpactParams) or all(
             np.ndim(v) == 0 and not isinstance(v, gz.ImpactParams) for v in starts):
         starts = [starts]  # one start: ImpactParams or (angle, speed, mass)

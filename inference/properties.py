@@ -21,7 +21,7 @@ import numpy as np
 from jaxmpm import grazing as gz
 from jaxmpm.errors import ConfigError
 
-from .fit import _compiled, _iterate, _optimizer, _progress, _Writer
+from .fit import _compiled, _iterate, _optimizer, _progress, _Writer, check_target
 from .losses import Weights, loss
 from .targets import Target
 
@@ -109,6 +109,7 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
     idx = tuple((field, _index(cfg, field, which)) for field, which in free)
     if len(set(idx)) != len(idx):
         raise ConfigError(f"free = {free!r} is invalid: an entry is named twice")
+    check_target(target, cfg)
     start = start if start is not None else gz.properties(cfg)
     gz.check_properties(cfg, start)
     v0 = np.array([float(_getter(f)(start)[i]) for f, i in idx])

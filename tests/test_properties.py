@@ -259,7 +259,10 @@ def test_fit_properties_recovers_a_layer_thickness(tmp_path, capsys):
 ])
 def test_fit_properties_refuses_bad_input_before_compiling(free, kw, match):
     with pytest.raises(ConfigError, match=match):
-        inf.fit_properties(None, SHORT, P0, free, progress=False, **kw)
+        inf.fit_properties(inf.named("phobos-deimos"), SHORT, P0, free, progress=False, **kw)
     with pytest.raises(ConfigError, match="strength = 'elastic'"):
-        inf.fit_properties(None, dataclasses.replace(SHORT, strength="elastic"), P0,
-                           [("cohesion", "soil")], progress=False)
+        inf.fit_properties(inf.named("phobos-deimos"), dataclasses.replace(
+            SHORT, strength="elastic"), P0, [("cohesion", "soil")], progress=False)
+    with pytest.raises(ConfigError, match="does not fit the patch"):
+        inf.fit_properties(inf.named("valles"), SHORT, P0, [("density", "ice")],
+                           progress=False)
