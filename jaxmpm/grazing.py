@@ -46,8 +46,10 @@ from .forces import PointMassGravity
 from .gravity import ESCAPED, REIMPACTED, PlanetGravity, fly, kdk
 from .grid import Grid
 from .loop import repeated, trajectory
+from .materials import RANGES as ELASTIC_RANGES
 from .materials import LinearElastic
 from .mpm import MPM, step
+from .plasticity import RANGES as STRENGTH_RANGES
 from .plasticity import DruckerPrager
 from .state import Particles, State
 
@@ -160,7 +162,11 @@ class GrazingConfig:
 
     @property
     def thickness(self) -> float:
-        return float(sum(t for _, t in self.layers))
+        return float(sum(self.layer_thicknesses))
+
+    @property
+    def layer_thicknesses(self) -> tuple[float, ...]:
+        return tuple(t for _, t in self.layers)
 
     @property
     def dx(self) -> float:
@@ -239,7 +245,7 @@ def patch(cfg: GrazingConfig) -> Patch:
     sc, wc = 0.5 * (s_edges[1:] + s_edges[:-1]), 0.5 * (w_edges[1:] + w_edges[:-1])
     S, W = np.meshgrid(sc, wc, indexing="ij")
     names = material_names(cfg)
-    depth, dr = row_depths(cfg, np.array([t for _, t in cfg.layers]))
+    depth, dr = row_depths(cfg, np.array(cfg.layer_thicknesses))
     xs, vols, mats, bins, row_ids = [], [], [], [], []
     for r, (i, _, _) in enumerate(patch_rows(cfg)):
         d = depth[r]
@@ -347,7 +353,7 @@ def model_for(cfg: GrazingConfig, jvp: str = "autodiff", vjp: str = "autodiff",
             mats, strength = jax.tree.map(lambda a: a.astype(dtype),
                                           (props.elastic, props.strength))
             bottom = R - cfg.thickness - jnp.sum(props.layers - jnp.asarray(
-                [t for _, t in cfg.layers], props.layers.dtype))
+                cfg.layer_thicknesses, props.layers.dtype))
     grid = grid_for(cfg)
     return MPM(grid=grid, materials=mats, body_force=PointMassGravity(centre, SI["mars_gm"], dtype),
                boundaries=(ReflectingSphere(centre, bottom, dtype),),
@@ -387,7 +393,7 @@ def _geostatic(cfg, x, material, dtype):
     depth, n = _radial(x)
     rho = [MATERIALS[name][2] for name, _ in cfg.layers]
     nu = np.array([MATERIALS[m][1] for m in names])[material]
-    return jnp.asarray(_lithostatic(depth, n, rho, [t for _, t in cfg.layers], nu), dtype)
+    return jnp.asarray(_lithostatic(depth, n, rho, cfg.layer_thicknesses, nu), dtype)
 
 
 class Properties(eqx.Module):
@@ -424,7 +430,7 @@ def properties(cfg: GrazingConfig, dtype=None) -> Properties:
     ``dtype`` (default the run's; ``simulate`` casts them to it)."""
     dtype = jnp.dtype(dtype or cfg.dtype)
     return Properties(elastic=materials(cfg, dtype), strength=strength_for(cfg, dtype),
-                      layers=jnp.asarray([t for _, t in cfg.layers], dtype))
+                      layers=jnp.asarray(cfg.layer_thicknesses, dtype))
 
 
 def _concrete(a):
@@ -467,17 +473,15 @@ def check_properties(cfg: GrazingConfig, props: Properties) -> None:
 def _check_property_values(cfg, props, names):
     from .mpm import MAX_COURANT
 
-    def each(group, fields):
-        for f, ok, valid in fields:
+    def each(group, ranges):
+        for f, ok, valid in ranges:
             a = _concrete(getattr(getattr(props, group), f))
             if a is None:
                 continue
             for name, v in zip(names, np.asarray(a, np.float64)):
                 require(bool(ok(v)), f"properties.{group}.{f}[{name}]", float(v), valid)
 
-    each("elastic", (("youngs_modulus", lambda v: np.isfinite(v) and v > 0, "> 0 [Pa]"),
-                     ("poissons_ratio", lambda v: -1 < v < 0.5, "in (-1, 0.5)"),
-                     ("density", lambda v: np.isfinite(v) and v > 0, "> 0 [kg/m^3]")))
+    each("elastic", ELASTIC_RANGES)
     el = [_concrete(getattr(props.elastic, f)) for f in ("youngs_modulus", "poissons_ratio",
                                                           "density")]
     if all(a is not None for a in el):
@@ -490,18 +494,16 @@ def _check_property_values(cfg, props, names):
                 "less the nominal impact speed, the CFL condition; lower courant to allow "
                 "stiffer or lighter materials")
     if props.strength is not None:
-        each("strength", (("cohesion", lambda v: np.isfinite(v) and v >= 0, ">= 0 [Pa]"),
-                          ("friction", lambda v: np.isfinite(v) and v >= 0, ">= 0 (tan phi)"),
-                          ("yield_max", lambda v: v > 0, "> 0 [Pa] (inf for no cap)"),
-                          ("tension", lambda v: np.isfinite(v) and v >= 0, ">= 0 [Pa]")))
+        each("strength", STRENGTH_RANGES)
     t = _concrete(props.layers)
     if t is not None:
         for (name, _), ti in zip(cfg.layers, t):
             require(bool(np.isfinite(ti) and ti > 0), f"properties.layers ({name} thickness)",
                     float(ti), "> 0 [m]")
         # the patch's bottom (the reflecting sphere) under every column must be on the grid
-        depth0, n = _radial(patch(cfg).x)
-        bottom = patch(cfg).x - n * (float(np.sum(t)) - depth0)[:, None]
+        x = patch(cfg).x
+        depth0, n = _radial(x)
+        bottom = x - n * (float(np.sum(t)) - depth0)[:, None]
         inside = np.asarray(grid_for(cfg).contains(bottom))
         require(bool(inside.all()), "properties.layers (total thickness)", float(t.sum()),
                 f"at most about {cfg.thickness + cfg.margin * cfg.dx:g} m, so that the "
@@ -519,11 +521,10 @@ def _patch_state(cfg: GrazingConfig, props: Properties):
     el = props.elastic
     t = eqx.error_if(props.layers.astype(dtype), ~jnp.all(props.layers > 0),
                      "jaxmpm: a layer thickness in properties.layers is <= 0 or NaN")
-    bad = ~(jnp.all(el.youngs_modulus > 0) & jnp.all(el.density > 0)
-            & jnp.all((el.poissons_ratio > -1) & (el.poissons_ratio < 0.5)))
+    bad = ~jnp.all(jnp.stack([jnp.all(ok(getattr(el, f))) for f, ok, _ in ELASTIC_RANGES]))
     t = eqx.error_if(t, bad, "jaxmpm: properties.elastic out of range (E > 0, rho > 0 and nu "
                      "in (-1, 0.5) per material) or NaN")
-    t0 = np.array([t for _, t in cfg.layers])
+    t0 = np.array(cfg.layer_thicknesses)
     d0, dr0 = row_depths(cfg, t0)
     # depth is linear in the thicknesses: the change of each row's depth and thickness
     dd, ddr = (a[p.row] for a in row_depths(cfg, t - jnp.asarray(t0, dtype), jnp))
@@ -557,6 +558,8 @@ def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None,
 
     ``adjoint``: the diffrax adjoint of the approach (``diffrax.ForwardMode()`` for jvp);
     ``props``: materials and layering (:class:`Properties`; None: the configuration's)."""
+    if props is not None:
+        check_properties(cfg, props)  # before the approach is traced
     dtype = jnp.dtype(cfg.dtype)
     R = SI["mars_radius"]
     p = patch(cfg)
@@ -586,7 +589,6 @@ def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None,
             p.volume * rho_layers[p.material])
         sp = _geostatic(cfg, p.x, p.material, jnp.float64)
     else:
-        check_properties(cfg, props)
         xp, vp, mp, sp = _patch_state(cfg, props)
     x = jnp.concatenate([xp.astype(dtype), xi.astype(dtype)])
     v = jnp.concatenate([jnp.zeros_like(jnp.asarray(p.x)), jnp.broadcast_to(v_site, (n_i, 3))])
@@ -978,8 +980,6 @@ def simulate(params: ImpactParams, cfg: GrazingConfig, forward_mode: bool = Fals
     """
     import diffrax
 
-    if properties is not None:
-        check_properties(cfg, properties)
     adjoint = diffrax.ForwardMode() if forward_mode else None
     start = initial(params, cfg, adjoint, properties)
     rules = dict(jvp="fused" if forward_mode else "autodiff",

@@ -79,6 +79,15 @@ def _concrete(x):
         return None
 
 
+#: Valid values of :class:`LinearElastic`'s fields: (field, test, range).  The tests
+#: are comparisons only (false for NaN), so they apply to NumPy and traced arrays alike.
+RANGES = (
+    ("youngs_modulus", lambda a: (a > 0) & (a < np.inf), "> 0 [Pa]"),
+    ("poissons_ratio", lambda a: (a > -1) & (a < 0.5), "in (-1, 0.5)"),
+    ("density", lambda a: (a > 0) & (a < np.inf), "> 0 [kg/m^3]"),
+)
+
+
 class LinearElastic(eqx.Module):
     """A table of isotropic linear-elastic materials, one row per material id.
 
@@ -110,16 +119,10 @@ class LinearElastic(eqx.Module):
         if len(self.names) != self.youngs_modulus.shape[0]:
             raise ConfigError(f"material names {self.names} do not match "
                               f"{self.youngs_modulus.shape[0]} materials")
-        for name, arr, ok, valid in (
-            ("youngs_modulus", self.youngs_modulus, lambda a: a > 0, "> 0 [Pa]"),
-            ("poissons_ratio", self.poissons_ratio, lambda a: (a > -1) & (a < 0.5),
-             "in (-1, 0.5)"),
-            ("density", self.density, lambda a: a > 0, "> 0 [kg/m^3]"),
-        ):
-            a = _concrete(arr)
-            if a is not None and not np.all(ok(a) & np.isfinite(a)):
-                bad = a[~(ok(a) & np.isfinite(a))][0]
-                raise ConfigError(f"{name} = {float(bad)!r} is invalid: must be {valid}")
+        for name, ok, valid in RANGES:
+            a = _concrete(getattr(self, name))
+            if a is not None and not np.all(ok(a)):
+                raise ConfigError(f"{name} = {float(a[~ok(a)][0])!r} is invalid: must be {valid}")
 
     @property
     def count(self) -> int:

@@ -36,6 +36,16 @@ from .errors import ConfigError
 _UNIT = 1e9  # [Pa]: the return map's internal stress unit
 
 
+#: Valid values of :class:`DruckerPrager`'s fields: (field, test, range); comparisons
+#: only (false for NaN), for NumPy and traced arrays alike.
+RANGES = (
+    ("cohesion", lambda a: (a >= 0) & (a < np.inf), ">= 0 [Pa]"),
+    ("friction", lambda a: (a >= 0) & (a < np.inf), ">= 0 (tan phi)"),
+    ("yield_max", lambda a: a > 0, "> 0 [Pa] (inf for no cap)"),
+    ("tension", lambda a: (a >= 0) & (a < np.inf), ">= 0 [Pa]"),
+)
+
+
 class DruckerPrager(eqx.Module):
     """Strength table, one row per material id (the same ids as the elastic table).
 
@@ -57,12 +67,7 @@ class DruckerPrager(eqx.Module):
         if len({a.shape for a in arrs}) != 1 or arrs[0].ndim != 1:
             raise ConfigError("strength arrays (cohesion, friction, yield_max, tension) must "
                               f"share one shape (m,): got {[a.shape for a in arrs]}")
-        for name, a, ok, valid in (
-            ("cohesion", arrs[0], lambda a: (a >= 0) & np.isfinite(a), ">= 0 [Pa]"),
-            ("friction", arrs[1], lambda a: (a >= 0) & np.isfinite(a), ">= 0 (tan phi)"),
-            ("yield_max", arrs[2], lambda a: a > 0, "> 0 [Pa] (inf for no cap)"),
-            ("tension", arrs[3], lambda a: (a >= 0) & np.isfinite(a), ">= 0 [Pa]"),
-        ):
+        for (name, ok, valid), a in zip(RANGES, arrs):
             try:
                 v = np.asarray(a)
             except Exception:  # traced (batched strengths): checked where concrete
