@@ -1,5 +1,6 @@
 """``jaxmpm fit TARGET --out fit.h5``: fit angle, speed and mass of the grazing-mars
-scenario to a target; ``info`` and ``plot`` of fit and ensemble files.
+scenario to a target; ``jaxmpm fit-properties TARGET --free FIELD:NAME,...``: fit its
+material constants and layer thicknesses; ``info`` and ``plot`` of fit and ensemble files.
 
 TARGET is ``valles``, ``phobos-deimos``, ``valles+phobos-deimos`` or a grazing-mars run
 file (its simulated trench becomes the target: a synthetic recovery).  The starting point
@@ -108,6 +109,43 @@ def cmd_fit(args) -> int:
             g.create_dataset("values1", data=sl.values[1])
             g.create_dataset("loss", data=sl.loss)
             g.create_dataset("x", data=sl.x)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_fit_properties(args) -> int:
+    """``jaxmpm fit-properties TARGET --free layers:ice,cohesion:soil --out F.h5``: fit
+    material constants and layer thicknesses of the grazing-mars configuration at its
+    impact (``--set``), by reverse mode (:func:`inference.fit_properties`)."""
+    from jaxmpm import scenarios
+    from jaxmpm.cli import _parse_sets
+    from jaxmpm.io import check_writable
+
+    from .properties import FIELDS, entries, fit_properties
+
+    scenario = scenarios.get("grazing-mars")
+    config = scenario.config(_parse_sets(args.set))
+    for name, value, ok, valid in (
+        ("--steps", args.steps, args.steps >= 1, ">= 1"),
+        ("--lr", args.lr, args.lr > 0 and math.isfinite(args.lr), "a finite number > 0"),
+        ("--target-scale", args.target_scale, args.target_scale > 0, "> 0"),
+    ):
+        if not ok:
+            raise ConfigError(f"{name} = {value!r} is invalid: must be {valid}")
+    items = [n.strip() for n in args.free.split(",") if n.strip()]
+    free = [tuple(n.split(":")) for n in items]
+    if not free or any(len(f) != 2 or not all(f) for f in free):
+        raise ConfigError(f"--free = {args.free!r} is invalid: must be comma-separated "
+                          f"FIELD:NAME pairs, FIELD one of {','.join(FIELDS)} and NAME a "
+                          "material or (for layers) a layer, e.g. layers:ice,cohesion:soil")
+    check_writable(args.out)
+    setup = scenario.builder(config)
+    entries(setup.cfg, free)  # names checked before the target is read
+    target = _target(args.target, args.target_scale, setup.cfg)
+    res = fit_properties(target, setup.cfg, setup.params, free, steps=args.steps,
+                         learning_rate=args.lr, out=args.out, progress=not args.quiet)
+    print(f"best: loss {res.loss:.4g}; " + ", ".join(
+        f"{n} {v:.6g} {FIELDS[n.split(':')[0]][1]}" for n, v in zip(res.names, res.values)))
     print(f"wrote {args.out}")
     return 0
 

@@ -37,6 +37,7 @@ class PropertyFit(NamedTuple):
     properties: gz.Properties  # the best iteration's
     loss: float
     names: tuple[str, ...]  # "field:material" (or "layers:layer") of each fitted value
+    values: np.ndarray  # the best iteration's fitted values, in the order of names
     history: dict  # "x" (iters, k) values, "loss", "grad" (w.r.t. the values)
 
 
@@ -61,6 +62,23 @@ def _index(cfg: gz.GrazingConfig, field: str, which: str) -> int:
                           "and the impactor's mass and density are ImpactParams (mass, "
                           "density); fit those with inference.fit")
     return names.index(which)
+
+
+def entries(cfg: gz.GrazingConfig, free):
+    """``free`` as a tuple of ``(field, name)`` pairs and their ``(field, index)`` entries in
+    :class:`~jaxmpm.grazing.Properties`; refuses unknown, ambiguous or repeated entries."""
+    if isinstance(free, tuple) and len(free) == 2 and all(isinstance(a, str) for a in free):
+        free = [free]  # one (field, name) pair
+    free = tuple(tuple(f) for f in free)
+    if not free:
+        raise ConfigError("free = () is invalid: name at least one (field, name) pair")
+    if any(len(f) != 2 for f in free):
+        raise ConfigError(f"free = {free!r} is invalid: must be (field, name) pairs, e.g. "
+                          "[('layers', 'ice'), ('cohesion', 'soil')]")
+    idx = tuple((field, _index(cfg, field, which)) for field, which in free)
+    if len(set(idx)) != len(idx):
+        raise ConfigError(f"free = {free!r} is invalid: an entry is named twice")
+    return free, idx
 
 
 def _getter(field):
@@ -98,17 +116,7 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
             raise ConfigError(f"{name} = {v!r} is invalid: must be a finite number > 0")
     if not np.isfinite(tol):
         raise ConfigError(f"tol = {tol!r} is invalid: must be a finite number")
-    if isinstance(free, tuple) and len(free) == 2 and all(isinstance(a, str) for a in free):
-        free = [free]  # one (field, name) pair
-    free = tuple(tuple(f) for f in free)
-    if not free:
-        raise ConfigError("free = () is invalid: name at least one (field, name) pair")
-    if any(len(f) != 2 for f in free):
-        raise ConfigError(f"free = {free!r} is invalid: must be (field, name) pairs, e.g. "
-                          "[('layers', 'ice'), ('cohesion', 'soil')]")
-    idx = tuple((field, _index(cfg, field, which)) for field, which in free)
-    if len(set(idx)) != len(idx):
-        raise ConfigError(f"free = {free!r} is invalid: an entry is named twice")
+    free, idx = entries(cfg, free)
     check_target(target, cfg)
     start = start if start is not None else gz.properties(cfg)
     gz.check_properties(cfg, start)
@@ -155,4 +163,5 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
         writer.f.create_group("best").attrs["loss"] = best[0]
         writer.f["best/x"] = best[1]
         writer.close()
-    return PropertyFit(properties=props, loss=best[0], names=names, history=rows)
+    return PropertyFit(properties=props, loss=best[0], names=names,
+                       values=np.asarray(best[1]), history=rows)

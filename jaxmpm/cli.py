@@ -1,4 +1,5 @@
-"""The ``jaxmpm`` command: ``scenarios``, ``run``, ``info``, ``plot``, ``fit``.
+"""The ``jaxmpm`` command: ``scenarios``, ``run``, ``info``, ``plot``, ``fit``,
+``fit-properties``.
 
 Bad input exits with status 2 and one line on stderr, never a traceback.
 """
@@ -300,6 +301,12 @@ def cmd_fit(args) -> int:
     return run_fit(args)
 
 
+def cmd_fit_properties(args) -> int:
+    from inference.cli import cmd_fit_properties as run_fit
+
+    return run_fit(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="jaxmpm", description="Differentiable MPM simulator of grazing impacts.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -345,6 +352,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also evaluate an N x N loss slice in speed and mass (0: none)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=cmd_fit)
+    p = sub.add_parser("fit-properties", help="fit material constants and layer thicknesses "
+                       "to a target (reverse mode)")
+    p.add_argument("target", help="valles, phobos-deimos, valles+phobos-deimos, or a finished "
+                   "grazing-mars run file whose trench is the target")
+    p.add_argument("--free", required=True, metavar="FIELD:NAME,...",
+                   help="entries fitted, comma-separated, e.g. layers:ice,cohesion:soil; FIELD "
+                   "is youngs_modulus, density, cohesion, friction, yield_max, tension or "
+                   "layers, NAME a material (or a layer)")
+    p.add_argument("--out", required=True, help="output HDF5 file (written every iteration)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="grazing-mars parameter (repeatable): the impact, and the layer "
+                   "thicknesses the fit starts from")
+    p.add_argument("--steps", type=int, default=30, help="Adam iterations (30)")
+    p.add_argument("--lr", type=float, default=0.05,
+                   help="Adam learning rate in the log of each value (0.05)")
+    p.add_argument("--target-scale", type=float, default=1.0,
+                   help="scale the Valles trench by this factor (for reduced patches)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(fn=cmd_fit_properties)
     return ap
 
 

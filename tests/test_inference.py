@@ -325,7 +325,7 @@ def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
 # -------------------------------------------------------------------------------- CLI
 def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
     """A synthetic recovery from the command line: run, fit its trench from 13 deg,
-    info, plot; and bad input exits 2 with one line."""
+    info, plot; fit-properties of the same trench; and bad input exits 2 with one line."""
     from test_grazing import SMALL_SETS
 
     from jaxmpm.cli import main
@@ -347,7 +347,22 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
         loss = f["starts/0/loss"][...]
         assert loss.shape == (3,) and loss[-1] < loss[0]
         assert f["laplace/covariance"].shape == (3, 3)
+    # the material side: the topsoil's thickness fitted to the same trench from 13 deg
+    props = str(tmp_path / "props.h5")
+    assert main(["fit-properties", run, "--free", "layers:topsoil", "--out", props, "--steps",
+                 "2", "--quiet", "--set", "angle=13", *fit_sets]) == 0
+    assert "best: loss" in capsys.readouterr().out
+    with h5py.File(props) as f:
+        assert f.attrs["kind"] == "fit-properties"
+        assert list(f.attrs["parameter_names"]) == ["layers:topsoil"]
+        loss, grad = f["starts/0/loss"][...], f["starts/0/grad"][...]
+        assert loss.shape == (2,) and loss[1] < loss[0] and np.all(np.isfinite(grad))
     for argv, match in ((["fit", "mars", "--out", fit], "TARGET = 'mars'"),
+                        (["fit-properties", run, "--out", props, "--free", "layers"], "--free"),
+                        (["fit-properties", run, "--out", props, "--free", "layers:mantle"],
+                         "'mantle'"),
+                        (["fit-properties", run, "--out", props, "--free", "density:basalt"],
+                         "ImpactParams"),
                         (["fit", "valles", "--out", fit, "--optimizer", "sgd"], "--optimizer"),
                         (["fit", "valles", "--out", fit, "--set", "angle=95"], "angle"),
                         (["fit", run, "--out", fit, "--set", "spacing=50e3"], "bins")):
