@@ -128,14 +128,20 @@ def _compiled(fn, devices: tuple, batch_size: int):
     return f, NamedSharding(mesh, spec)
 
 
+def base_params(cfg: gz.GrazingConfig, density: float, azimuth: float) -> gz.ImpactParams:
+    """The configuration's nominal impact with the impactor ``density`` and track
+    ``azimuth`` [rad] that a batch shares (its rows give angle, speed and mass)."""
+    nominal = cfg.nominal()
+    return eqx.tree_at(lambda q: (q.density, q.azimuth), nominal,
+                       (jnp.asarray(density, nominal.density.dtype),
+                        jnp.asarray(azimuth, nominal.azimuth.dtype)))
+
+
 @functools.lru_cache(maxsize=16)
 def _member(cfg: gz.GrazingConfig, density: float, azimuth: float):
     """``x -> summary(simulate(...))`` for one configuration (one function object per
     configuration, so that :func:`_compiled` finds it again)."""
-    nominal = cfg.nominal()
-    base = eqx.tree_at(lambda q: (q.density, q.azimuth), nominal,
-                       (jnp.asarray(density, nominal.density.dtype),
-                        jnp.asarray(azimuth, nominal.azimuth.dtype)))
+    base = base_params(cfg, density, azimuth)
     return lambda x: summary(gz.simulate(with_values(base, x), cfg))
 
 

@@ -14,6 +14,8 @@ set mostly by the impact energy, so mass and speed trade against each other.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import math
 from typing import NamedTuple
 
@@ -22,8 +24,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmpm import grazing as gz
+from jaxmpm.errors import ConfigError
 
-from .ensemble import sharded_map
+from .ensemble import base_params, sharded_map
 from .fit import NAMES, residual_fn, with_values
 from .losses import Weights, outcome_residuals
 from .targets import Target
@@ -82,11 +85,52 @@ class Slice(NamedTuple):
     x: np.ndarray  # the centre
 
 
+class _ByValue:
+    """A pytree of arrays that hashes and compares by its values (so that a function built
+    on a target can be cached)."""
+
+    def __init__(self, tree):
+        self.tree = tree
+        leaves, treedef = jax.tree.flatten(tree)
+        self.key = (str(treedef), tuple(
+            (a.shape, a.dtype.str, hashlib.sha1(np.ascontiguousarray(a).tobytes()).hexdigest())
+            for a in map(np.asarray, leaves)))
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __eq__(self, other):
+        return isinstance(other, _ByValue) and self.key == other.key
+
+
+@functools.lru_cache(maxsize=8)
+def _slice_member(cfg: gz.GrazingConfig, density: float, azimuth: float, weights: Weights,
+                  target: _ByValue):
+    """``x -> loss`` for one configuration and target (one function object for each, so
+    that a second slice with the same batch shape does not compile again)."""
+    base = base_params(cfg, density, azimuth)
+
+    def f(p):
+        r = outcome_residuals(gz.simulate(with_values(base, p), cfg), cfg, target.tree, weights)
+        return jnp.sum(r * r)
+
+    return f
+
+
 def landscape(target: Target, cfg: gz.GrazingConfig, x, *, axes=(1, 2), spans=(0.2, 0.5),
               n: int = 5, base: gz.ImpactParams | None = None,
               weights: Weights = Weights(), devices=None) -> Slice:
     """The loss on an ``n x n`` grid about ``x`` in two parameters (relative ``spans``;
-    the angle span is relative too), run as one sharded ensemble."""
+    the angle span is relative too, and angles are clipped to (0, 90] deg), run as one
+    sharded ensemble."""
+    if (len(axes) != 2 or axes[0] == axes[1]
+            or not all(isinstance(k, (int, np.integer)) and 0 <= k < 3 for k in axes)):
+        raise ConfigError(f"axes = {axes!r} is invalid: must be two different indices into "
+                          f"{NAMES} (0, 1 or 2)")
+    if len(spans) != 2 or not all(np.isfinite(s) and 0 < s < 1 for s in spans):
+        raise ConfigError(f"spans = {spans!r} is invalid: must be two relative spans in (0, 1)")
+    if not (isinstance(n, (int, np.integer)) and n >= 2):
+        raise ConfigError(f"n = {n!r} is invalid: must be an integer >= 2")
     base = base if base is not None else cfg.nominal()
     x = np.asarray(x, float)
     vals = [x[k] * (1 + np.linspace(-s, s, n)) for k, s in zip(axes, spans)]
@@ -95,10 +139,8 @@ def landscape(target: Target, cfg: gz.GrazingConfig, x, *, axes=(1, 2), spans=(0
     pts[:, axes[0]], pts[:, axes[1]] = g0.ravel(), g1.ravel()
     pts[:, 0] = np.clip(pts[:, 0], 1e-3, math.pi / 2)
 
-    def f(p):
-        r = outcome_residuals(gz.simulate(with_values(base, p), cfg), cfg, target, weights)
-        return jnp.sum(r * r)
-
+    f = _slice_member(cfg, float(base.density), float(base.azimuth), Weights(*weights),
+                      _ByValue(target))
     loss = sharded_map(f, pts, devices).reshape(n, n)
     return Slice(tuple(axes), tuple(vals), loss, x)
 

@@ -265,6 +265,33 @@ def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synt
     assert "correlation" in lap.table()
 
 
+def test_landscape_slice_is_the_loss_and_compiles_once(truth_outcome, synthetic, tmp_path):
+    """A 3 x 3 slice in (angle, mass) about the truth: zero at the centre (the loss on its
+    own target) and each point the loss of its own run, to round-off: the batched program is
+    another compilation of the same float64 run, and the plastic MPM phase amplifies the
+    different rounding to 1e-9 in the residuals (measured: a loss of 1.1e-18 at the centre,
+    where the run that made the target gives 0, and 1.1e-8 relative at a corner, so the
+    tolerance is 1e-7); a second slice about another point reuses the compiled ensemble."""
+    from inference.ensemble import _compiled
+
+    sl = inf.landscape(synthetic, CFG, TRUTH, axes=(0, 2), spans=(0.1, 0.2), n=3)
+    assert sl.loss.shape == (3, 3) and sl.axes == (0, 2)
+    np.testing.assert_allclose(sl.values[0], TRUTH[0] * np.array([0.9, 1.0, 1.1]))
+    assert sl.loss[1, 1] < 1e-15 and np.all(np.delete(sl.loss.ravel(), 4) > 1e-6)
+    x = TRUTH * np.array([0.9, 1.0, 0.8])
+    one = float(inf.loss(jax.jit(simulate)(x), CFG, synthetic))
+    np.testing.assert_allclose(sl.loss[0, 0], one, rtol=1e-7)
+    misses = _compiled.cache_info().misses
+    sl2 = inf.landscape(synthetic, CFG, x, axes=(0, 2), spans=(0.1, 0.2), n=3)
+    assert _compiled.cache_info().misses == misses
+    np.testing.assert_allclose(sl2.loss[1, 1], one, rtol=1e-7)
+    assert os.path.getsize(inf.plot_slice(sl, str(tmp_path / "slice.png"), truth=TRUTH)) > 1000
+    for kw, match in (({"axes": (1, 1)}, "axes"), ({"axes": (0, 3)}, "axes"),
+                      ({"spans": (0.1, 1.0)}, "spans"), ({"n": 1}, "n = 1")):
+        with pytest.raises(ConfigError, match=match):
+            inf.landscape(synthetic, CFG, TRUTH, **kw)
+
+
 # --------------------------------------------------------------------------- ensembles
 def test_isotropic_angles_follow_sin_squared():
     n = 20000
