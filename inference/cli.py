@@ -21,6 +21,27 @@ from jaxmpm.errors import ConfigError
 from . import targets as tg
 
 
+def _run_file(name: str) -> bool:
+    return name not in tg.TARGETS and os.path.isfile(name)
+
+
+def _config(args, scenario):
+    """The fit's grazing-mars configuration: a run file's own as the default when the target
+    is one (so that the fit simulates what made the target), the scenario's otherwise;
+    ``--set`` on top."""
+    import json
+
+    from jaxmpm.cli import _parse_sets
+    from jaxmpm.io import read
+
+    sets = _parse_sets(args.set)
+    if _run_file(args.target):
+        with read(args.target, "TARGET") as f:
+            if f.attrs.get("kind") == "grazing" and "config" in f:
+                sets = {**json.loads(f["config"].attrs["config_json"]), **sets}
+    return scenario.config(sets)
+
+
 def _target(name: str, scale: float, fit_cfg):
     if name in tg.TARGETS:
         return tg.named(name, scale)
@@ -29,6 +50,9 @@ def _target(name: str, scale: float, fit_cfg):
     if not os.path.isfile(name):
         raise ConfigError(f"TARGET = {name!r} is invalid: must be one of {', '.join(tg.TARGETS)}"
                           " or a finished grazing-mars run file")
+    if scale != 1.0:
+        raise ConfigError(f"--target-scale = {scale!r} is invalid with a run file as TARGET: it "
+                          "scales the Valles trench only")
     with read(name, "TARGET") as f:
         if f.attrs.get("kind") != "grazing" or "outcome/trench/smooth_depth" not in f:
             raise ConfigError(f"TARGET = {name!r} is invalid: must be one of "
@@ -51,26 +75,35 @@ def _target(name: str, scale: float, fit_cfg):
                      name=os.path.basename(name))
 
 
+def _check_options(checks):
+    for name, value, ok, valid in checks:
+        if not ok:
+            raise ConfigError(f"{name} = {value!r} is invalid: must be {valid}")
+
+
 def cmd_fit(args) -> int:
     from jaxmpm import scenarios
-    from jaxmpm.cli import _parse_sets
+    from jaxmpm.cli import guarded
     from jaxmpm.io import check_writable
 
     from .fit import MODES, NAMES, OPTIMIZERS, fit, perturbed_starts
 
     scenario = scenarios.get("grazing-mars")
-    config = scenario.config(_parse_sets(args.set))
-    for name, value, ok, valid in (
+    config = _config(args, scenario)
+    lr = 0.1 if args.lr is None else args.lr
+    _check_options((
         ("--steps", args.steps, args.steps >= 1, ">= 1"),
         ("--starts", args.starts, args.starts >= 1, ">= 1"),
         ("--optimizer", args.optimizer, args.optimizer in OPTIMIZERS, f"one of {OPTIMIZERS}"),
         ("--mode", args.mode, args.mode in MODES, f"one of {MODES}"),
-        ("--lr", args.lr, args.lr > 0 and math.isfinite(args.lr), "> 0"),
-        ("--target-scale", args.target_scale, args.target_scale > 0, "> 0"),
-        ("--slice", args.slice, args.slice == 0 or args.slice >= 2, "0 or >= 2"),
-    ):
-        if not ok:
-            raise ConfigError(f"{name} = {value!r} is invalid: must be {valid}")
+        ("--lr", args.lr, lr > 0 and math.isfinite(lr), "a finite number > 0"),
+        ("--lr", args.lr, args.lr is None or args.optimizer == "adam",
+         "left out with --optimizer lbfgs (its line search sets the step)"),
+        ("--target-scale", args.target_scale,
+         args.target_scale > 0 and math.isfinite(args.target_scale), "a finite number > 0"),
+        ("--slice", args.slice, args.slice == 0 or (args.slice >= 3 and args.slice % 2),
+         "0 or an odd number >= 3 (so that the optimum is a point of the slice)"),
+    ))
     free = tuple(n.strip() for n in args.free.split(",") if n.strip())
     if not free or any(n not in NAMES for n in free):
         raise ConfigError(f"--free = {args.free!r} is invalid: must be a comma-separated "
@@ -80,37 +113,44 @@ def cmd_fit(args) -> int:
     target = _target(args.target, args.target_scale, setup.cfg)
     p = setup.params
     x0 = np.asarray([float(p.angle), float(p.speed), float(p.mass)])
-    starts = perturbed_starts(x0, args.starts)
-    res = fit(target, setup.cfg, starts, base=p, steps=args.steps, optimizer=args.optimizer,
-              learning_rate=args.lr, mode=args.mode, free=free, out=args.out,
-              progress=not args.quiet)
-    a, v, m = (float(t) for t in (res.params.angle, res.params.speed, res.params.mass))
-    print(f"best (start {res.best_start + 1}): loss {res.loss:.4g}; angle "
-          f"{math.degrees(a):.3f} deg, speed {v:.1f} m/s, mass {m:.4g} kg")
-    if not args.no_laplace:
-        from .uncertainty import laplace
+    starts = perturbed_starts(x0, args.starts, free=free)
 
-        lap = laplace(target, setup.cfg, [a, v, m], base=p)
+    def job():
+        res = fit(target, setup.cfg, starts, base=p, steps=args.steps,
+                  optimizer=args.optimizer, learning_rate=lr, mode=args.mode, free=free,
+                  out=args.out, progress=not args.quiet)
         with h5py.File(args.out, "a") as f:
-            g = f.create_group("laplace")
-            g.attrs["sigma"] = lap.sigma
-            g.attrs["coordinates"] = "angle [rad], speed [m/s], ln mass"
-            for k in ("x", "covariance", "std", "correlation", "jacobian"):
-                g.create_dataset(k, data=getattr(lap, k))
-        print(lap.table())
-    if args.slice:
-        from .uncertainty import landscape
+            f.attrs["target_scale"] = args.target_scale
+        a, v, m = (float(t) for t in (res.params.angle, res.params.speed, res.params.mass))
+        print(f"best (start {res.best_start + 1}): loss {res.loss:.4g}; angle "
+              f"{math.degrees(a):.3f} deg, speed {v:.1f} m/s, mass {m:.4g} kg")
+        if not args.no_laplace:
+            from .uncertainty import laplace
 
-        sl = landscape(target, setup.cfg, [a, v, m], n=args.slice, base=p)
-        with h5py.File(args.out, "a") as f:
-            g = f.create_group("slice")
-            g.attrs["axes"] = [NAMES[k] for k in sl.axes]
-            g.create_dataset("values0", data=sl.values[0])
-            g.create_dataset("values1", data=sl.values[1])
-            g.create_dataset("loss", data=sl.loss)
-            g.create_dataset("x", data=sl.x)
-    print(f"wrote {args.out}")
-    return 0
+            lap = laplace(target, setup.cfg, [a, v, m], base=p, free=free)
+            with h5py.File(args.out, "a") as f:
+                g = f.create_group("laplace")
+                g.attrs["sigma"] = lap.sigma
+                g.attrs["coordinates"] = "angle [rad], speed [m/s], ln mass"
+                g.attrs["free"] = list(lap.free)
+                for k in ("x", "covariance", "std", "correlation", "jacobian"):
+                    g.create_dataset(k, data=getattr(lap, k))
+            print(lap.table())
+        if args.slice:
+            from .uncertainty import landscape
+
+            sl = landscape(target, setup.cfg, [a, v, m], n=args.slice, base=p)
+            with h5py.File(args.out, "a") as f:
+                g = f.create_group("slice")
+                g.attrs["axes"] = [NAMES[k] for k in sl.axes]
+                g.create_dataset("values0", data=sl.values[0])
+                g.create_dataset("values1", data=sl.values[1])
+                g.create_dataset("loss", data=sl.loss)
+                g.create_dataset("x", data=sl.x)
+        print(f"wrote {args.out}")
+        return 0
+
+    return guarded(job, args.out, "every finished iteration")
 
 
 def cmd_fit_properties(args) -> int:
@@ -118,20 +158,19 @@ def cmd_fit_properties(args) -> int:
     material constants and layer thicknesses of the grazing-mars configuration at its
     impact (``--set``), by reverse mode (:func:`inference.fit_properties`)."""
     from jaxmpm import scenarios
-    from jaxmpm.cli import _parse_sets
+    from jaxmpm.cli import guarded
     from jaxmpm.io import check_writable
 
     from .properties import FIELDS, entries, fit_properties
 
     scenario = scenarios.get("grazing-mars")
-    config = scenario.config(_parse_sets(args.set))
-    for name, value, ok, valid in (
+    config = _config(args, scenario)
+    _check_options((
         ("--steps", args.steps, args.steps >= 1, ">= 1"),
         ("--lr", args.lr, args.lr > 0 and math.isfinite(args.lr), "a finite number > 0"),
-        ("--target-scale", args.target_scale, args.target_scale > 0, "> 0"),
-    ):
-        if not ok:
-            raise ConfigError(f"{name} = {value!r} is invalid: must be {valid}")
+        ("--target-scale", args.target_scale,
+         args.target_scale > 0 and math.isfinite(args.target_scale), "a finite number > 0"),
+    ))
     items = [n.strip() for n in args.free.split(",") if n.strip()]
     free = [tuple(n.split(":")) for n in items]
     if not free or any(len(f) != 2 or not all(f) for f in free):
@@ -142,12 +181,16 @@ def cmd_fit_properties(args) -> int:
     setup = scenario.builder(config)
     entries(setup.cfg, free)  # names checked before the target is read
     target = _target(args.target, args.target_scale, setup.cfg)
-    res = fit_properties(target, setup.cfg, setup.params, free, steps=args.steps,
-                         learning_rate=args.lr, out=args.out, progress=not args.quiet)
-    print(f"best: loss {res.loss:.4g}; " + ", ".join(
-        f"{n} {v:.6g} {FIELDS[n.split(':')[0]][1]}" for n, v in zip(res.names, res.values)))
-    print(f"wrote {args.out}")
-    return 0
+
+    def job():
+        res = fit_properties(target, setup.cfg, setup.params, free, steps=args.steps,
+                             learning_rate=args.lr, out=args.out, progress=not args.quiet)
+        print(f"best: loss {res.loss:.4g}; " + ", ".join(
+            f"{n} {v:.6g} {FIELDS[n.split(':')[0]][1]}" for n, v in zip(res.names, res.values)))
+        print(f"wrote {args.out}")
+        return 0
+
+    return guarded(job, args.out, "every finished iteration")
 
 
 # ------------------------------------------------------------------------ info / plot

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 from typing import NamedTuple
 
@@ -35,6 +36,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 from jaxmpm import grazing as gz
 from jaxmpm.capture import CAPTURED
 from jaxmpm.errors import ConfigError
+from jaxmpm.io import check_writable
 
 from .fit import as_vector, with_values
 
@@ -43,7 +45,13 @@ SCHEMA = 1
 
 def isotropic_angles(key, n: int, dtype=jnp.float64):
     """``n`` impact angles [rad] of an isotropic flux: ``P(theta < theta0) = sin^2 theta0``."""
+    _check_count(n)
     return jnp.arcsin(jnp.sqrt(jax.random.uniform(key, (n,), dtype)))
+
+
+def _check_count(n):
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ConfigError(f"n = {n!r} is invalid: must be an integer >= 1")
 
 
 def grid(angles, speeds, masses) -> np.ndarray:
@@ -54,7 +62,13 @@ def grid(angles, speeds, masses) -> np.ndarray:
 
 
 def random(key, n: int, speed=(6e3, 15e3), mass=(1e17, 1e19)) -> np.ndarray:
-    """``n`` samples: isotropic angles, uniform speed [m/s], log-uniform mass [kg]."""
+    """``n`` samples: isotropic angles, uniform speed [m/s], log-uniform mass [kg] (each range
+    ``(low, high)``)."""
+    _check_count(n)
+    for name, (lo, hi), unit in (("speed", speed, "m/s"), ("mass", mass, "kg")):
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
+            raise ConfigError(f"{name} = {(lo, hi)!r} is invalid: must be (low, high) [{unit}] "
+                              "with 0 < low <= high, finite")
     ka, kv, km = jax.random.split(key, 3)
     a = np.asarray(isotropic_angles(ka, n))
     v = np.asarray(jax.random.uniform(kv, (n,), jnp.float64, *speed))
@@ -159,6 +173,8 @@ def ensemble(xs, cfg: gz.GrazingConfig, base: gz.ImpactParams | None = None, *,
         i = int(np.argmax(bad))
         raise ConfigError(f"batch row {i} = {xs[i].tolist()} is invalid: angle must be in "
                           "(0, pi/2] rad, speed > 0 m/s, mass > 0 kg")
+    if out:
+        check_writable(out, "out")
     base = base if base is not None else cfg.nominal()
     fn = _member(cfg, float(base.density), float(base.azimuth))
     res = sharded_map(fn, xs, devices, chunk)
@@ -170,7 +186,7 @@ def ensemble(xs, cfg: gz.GrazingConfig, base: gz.ImpactParams | None = None, *,
 def write(path, xs, res: Summary, cfg):
     with h5py.File(path, "w") as f:
         f.attrs.update(schema_version=SCHEMA, kind="ensemble")
-        f.attrs["config"] = repr(dataclasses.asdict(cfg))
+        f.attrs["config"] = json.dumps(dataclasses.asdict(cfg), default=repr)
         d = f.create_dataset("params", data=xs)
         d.attrs["columns"] = ["angle", "speed", "mass"]
         d.attrs["units"] = "rad, m/s, kg"

@@ -12,9 +12,11 @@ configuration's checkpointing (for many parameters).  Either way the objective i
 in a ``jax.custom_vjp`` whose backward pass returns the gradient computed in the chosen
 mode, so optax's line searches (which call ``jax.value_and_grad``) work with both.
 
-Optimisers: Adam with gradient clipping, guarded by ``optax.apply_if_finite`` (a step
-with a non-finite loss or gradient is skipped, the run stops after a few in a row), or
-L-BFGS (``optax.lbfgs`` with a backtracking Armijo line search).  Several starts; every iteration's
+Optimisers: Adam with gradient clipping (``optax.apply_if_finite`` skips a non-finite
+update), or L-BFGS (``optax.lbfgs`` with a backtracking Armijo line search).  A step that
+lands where the loss or its gradient is not finite (the simulation fails there) is halved
+back towards the last finite point, up to 3 times; then that start stops with a warning,
+keeping its best iteration.  Several starts; every iteration's
 parameters, loss and gradient go to HDF5 as they are computed (``out=``), so that an
 interrupted fit keeps every finished iteration.
 """
@@ -22,8 +24,10 @@ interrupted fit keeps every finished iteration.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
+import warnings
 from typing import NamedTuple
 
 import equinox as eqx
@@ -170,7 +174,7 @@ class _Writer:
     def __init__(self, path, target, cfg, info, names=NAMES, units=UNITS, kind="fit"):
         self.f = h5py.File(path, "w")
         self.f.attrs.update(schema_version=SCHEMA, kind=kind, target=target.name, **info)
-        self.f.attrs["config"] = repr(dataclasses.asdict(cfg))
+        self.f.attrs["config"] = json.dumps(dataclasses.asdict(cfg), default=repr)
         self.f.attrs["parameter_names"] = list(names)
         self.f.attrs["parameter_units"] = list(units)
         self.units = ", ".join(units)
@@ -216,25 +220,46 @@ class _Writer:
 
 
 def check_target(target: Target, cfg: gz.GrazingConfig) -> None:
-    """Refuse a trench target longer than the patch (it could never be matched)."""
-    if target.trench is not None and target.trench.extent() > cfg.length:
+    """Refuse an empty target, and a trench target longer than the patch or shorter than two
+    of its trench bins (it could never be matched, or not be resolved)."""
+    if not isinstance(target, Target) or (target.trench is None and target.orbits is None):
+        raise ConfigError(f"target = {target!r} is invalid: must be an inference.Target with a "
+                          "trench, orbits or both (inference.named, or from_profiles)")
+    if target.trench is None:
+        return
+    if target.trench.extent() > cfg.length:
         raise ConfigError(
             f"target {target.trench.name}: length {target.trench.extent() / 1e3:.0f} km does "
             f"not fit the patch (length = {cfg.length / 1e3:.0f} km): raise length, or scale "
             "the target (inference.scaled)")
+    edges, _ = gz.trench_bins(cfg)
+    bin_size = float(edges[1] - edges[0])
+    if not target.trench.extent() >= 2 * bin_size:
+        raise ConfigError(
+            f"target {target.trench.name}: length {target.trench.extent():.3g} m is shorter "
+            f"than two of the patch's trench bins ({bin_size / 1e3:.0f} km each): raise its "
+            "scale, or refine the spacing")
 
 
-def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0) -> list[np.ndarray]:
+def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0,
+                     free=NAMES) -> list[np.ndarray]:
     """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (relative ``spread`` on the
-    speed above escape and the log mass, and on the angle), clipped to the bounds."""
+    speed above escape and the log mass, and on the angle), clipped to the bounds; only the
+    parameters in ``free`` are perturbed (the others are held fixed by the fit)."""
+    if any(name not in NAMES for name in free):
+        raise ConfigError(f"free = {tuple(free)!r} is invalid: must be a subset of {NAMES}")
     rng = np.random.default_rng(seed)
     out = [np.asarray(x0, float)]
     for _ in range(n - 1):
         a, v, m = out[0]
-        a = float(np.clip(a * (1 + spread * rng.normal()), 1e-3, math.pi / 2))
-        vmin = SI["mars_escape_speed"]
-        v = vmin + (v - vmin) * float(np.exp(spread * rng.normal()))
-        m = m * float(np.exp(spread * 3 * rng.normal()))
+        da, dv, dm = rng.normal(size=3)
+        if "angle" in free:
+            a = float(np.clip(a * (1 + spread * da), 1e-3, math.pi / 2))
+        if "speed" in free:
+            vmin = SI["mars_escape_speed"]
+            v = vmin + (v - vmin) * float(np.exp(spread * dv))
+        if "mass" in free:
+            m = m * float(np.exp(spread * 3 * dm))
         out.append(np.asarray([a, v, m]))
     return out
 
@@ -267,12 +292,20 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
     if not clip > 0:
         raise ConfigError(f"clip = {clip!r} is invalid: must be > 0")
     check_target(target, cfg)
+    if out:
+        from jaxmpm.io import check_writable
+
+        check_writable(out, "out")
     if isinstance(starts, gz.ImpactParams) or all(
             np.ndim(v) == 0 and not isinstance(v, gz.ImpactParams) for v in starts):
         starts = [starts]  # one start: ImpactParams or (angle, speed, mass)
     starts = [as_vector(s) if isinstance(s, gz.ImpactParams) else np.asarray(s, float)
               for s in starts]
-    free = tuple(free)
+    for k, s in enumerate(starts):
+        if s.shape != (3,):
+            raise ConfigError(f"start {k} = {s.tolist()} is invalid: must be (angle [rad], "
+                              "speed [m/s], mass [kg]) or ImpactParams")
+    free = (free,) if isinstance(free, str) else tuple(free)
     if not free or any(n not in NAMES for n in free):
         raise ConfigError(f"free = {free!r} is invalid: must be a non-empty subset of {NAMES}")
     mask = tuple(n in free for n in NAMES)
@@ -286,7 +319,7 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
 
     writer = _Writer(out, target, cfg, {"optimizer": optimizer, "mode": mode,
                                         "learning_rate": learning_rate, "clip": clip,
-                                        "steps": steps}) if out else None
+                                        "steps": steps, "free": list(free)}) if out else None
     history, best = [], (np.inf, None, -1)
 
     def postfix(value, x):
@@ -301,7 +334,8 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
             rows, (value, x) = _iterate(
                 vg, update, opt, u0, steps, tol, lambda u: np.asarray(tf.physical(u)),
                 lambda u, g: np.asarray(g) / np.diag(np.asarray(phys_jac(u))), writer,
-                _progress(progress, steps, f"fit start {k + 1}/{len(us)}"), postfix)
+                _progress(progress, steps, f"fit start {k + 1}/{len(us)}"), postfix,
+                f"fit start {k + 1}")
             if value < best[0]:
                 best = (value, x, k)
             history.append(rows)
@@ -310,7 +344,10 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
             writer.close()
         raise
     if best[1] is None:
-        raise FloatingPointError("every iteration of every start gave a non-finite loss")
+        if writer:
+            writer.close()
+        raise FloatingPointError("every iteration of every start gave a non-finite loss or "
+                                 "gradient (the simulation fails at the starts)")
     result = FitResult(params=with_values(base, best[1]), loss=best[0], history=history,
                        best_start=best[2])
     if writer:
@@ -318,17 +355,29 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
     return result
 
 
-def _iterate(vg, update, opt, u0, steps, tol, physical, grad_physical, writer, bar, postfix):
+#: How many times a step that lands where the loss or its gradient is not finite is halved
+#: back towards the last finite point before the start stops.
+HALVINGS = 3
+
+
+def _iterate(vg, update, opt, u0, steps, tol, physical, grad_physical, writer, bar, postfix,
+             label="fit"):
     """One start of a fit: ``steps`` optimiser updates from ``u0`` (unbounded), each
     iteration's physical values, loss and gradient recorded (and written, flushed); returns
-    the rows and the best finite (loss, values)."""
+    the rows and the best finite (loss, values).
+
+    The simulation is deterministic, so skipping a step at a point where the loss or the
+    gradient is not finite would meet the same point again: the step is halved back towards
+    the last finite point instead (:data:`HALVINGS` times), and then the start stops with a
+    warning (its best iteration stands)."""
     u = jnp.asarray(u0)
     with jax.numpy_dtype_promotion("standard"):
         state = opt.init(u)
     rows = {"x": [], "loss": [], "grad": []}
     best = (np.inf, None)
+    last, halvings = None, 0  # the last finite point (unbounded)
     t0 = time.perf_counter()
-    for _ in range(steps):
+    for it in range(steps):
         value, g = vg(u)
         x, gx = physical(u), grad_physical(u, g)
         rows["x"].append(x)
@@ -337,11 +386,27 @@ def _iterate(vg, update, opt, u0, steps, tol, physical, grad_physical, writer, b
         if writer:
             writer.append(x=x, grad=gx, loss=float(value), u=np.asarray(u),
                           time=time.perf_counter() - t0)
-        if np.isfinite(value) and value < best[0]:
+        finite = bool(np.isfinite(value)) and bool(np.all(np.isfinite(np.asarray(g))))
+        if finite and value < best[0]:
             best = (float(value), x)
         if bar is not None:
             bar.set_postfix(**postfix(float(value), x))
             bar.update()
+        if not finite:
+            if last is None or halvings == HALVINGS:
+                where = ", ".join(f"{k} {v}" for k, v in postfix(float(value), x).items()
+                                  if k != "loss") or f"values {np.asarray(x).tolist()}"
+                tried = f", the step halved {HALVINGS} times" if last is not None else ""
+                warnings.warn(
+                    f"{label}: the loss or its gradient is not finite at iteration {it + 1} "
+                    f"({where}{tried}): the simulation fails there (run grazing.simulate at "
+                    "these values to see why); this start stops at its best iteration",
+                    RuntimeWarning, stacklevel=3)
+                break
+            halvings += 1
+            u = last + 0.5 * (u - last)
+            continue
+        last, halvings = u, 0
         if value <= tol:
             break
         u, state = update(u, state, value, g)

@@ -20,6 +20,7 @@ import numpy as np
 
 from jaxmpm import grazing as gz
 from jaxmpm.errors import ConfigError
+from jaxmpm.io import check_writable
 
 from .fit import _compiled, _iterate, _optimizer, _progress, _Writer, check_target
 from .losses import Weights, loss
@@ -118,6 +119,8 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
         raise ConfigError(f"tol = {tol!r} is invalid: must be a finite number")
     free, idx = entries(cfg, free)
     check_target(target, cfg)
+    if out:
+        check_writable(out, "out")
     start = start if start is not None else gz.properties(cfg)
     gz.check_properties(cfg, start)
     v0 = np.array([float(_getter(f)(start)[i]) for f, i in idx])
@@ -149,7 +152,7 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
                               lambda u: v0 * np.exp(np.asarray(u)),
                               lambda u, g: np.asarray(g) / (v0 * np.exp(np.asarray(u))), writer,
                               _progress(progress, steps, "fit properties"),
-                              lambda value, x: {"loss": f"{value:.4g}"})
+                              lambda value, x: {"loss": f"{value:.4g}"}, "fit_properties")
     except BaseException:
         if writer:
             writer.close()
@@ -157,7 +160,8 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
     if best[1] is None:
         if writer:
             writer.close()
-        raise FloatingPointError("every iteration gave a non-finite loss")
+        raise FloatingPointError("every iteration gave a non-finite loss or gradient (the "
+                                 "simulation fails at the start)")
     props = with_entries(start, idx, jnp.asarray(best[1]))
     if writer:
         writer.f.create_group("best").attrs["loss"] = best[0]

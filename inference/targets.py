@@ -103,8 +103,8 @@ def valles_marineris() -> TrenchTarget:
 def scaled(target: TrenchTarget, factor: float) -> TrenchTarget:
     """``target`` with length, width and depth scaled by ``factor`` (a target that a
     reduced-resolution patch can hold, same shape)."""
-    if not factor > 0:
-        raise ConfigError(f"factor = {factor!r} is invalid: must be > 0")
+    if not (np.isfinite(factor) and factor > 0):
+        raise ConfigError(f"scale = {factor!r} is invalid: must be a finite number > 0")
     return TrenchTarget(target.s * factor, target.width * factor, target.depth * factor,
                         f"{target.name}x{factor:g}",
                         None if target.centre is None else target.centre * factor,
@@ -177,6 +177,9 @@ def named(name: str, scale: float = 1.0) -> Target:
     reduced patch)."""
     if name not in TARGETS:
         raise ConfigError(f"target = {name!r} is unknown: must be one of {', '.join(TARGETS)}")
+    if scale != 1.0 and "valles" not in name:
+        raise ConfigError(f"scale = {scale!r} is invalid for target {name!r}: it scales the "
+                          "Valles trench only (leave it 1)")
     trench = None
     if "valles" in name:
         trench = valles_marineris()

@@ -7,9 +7,11 @@ Gauss-Newton Hessian; exact for linear models).  The residuals of :mod:`inferenc
 are relative mismatches, so ``sigma`` is a relative noise level (default 5%).
 
 The covariance is computed in (angle [rad], speed [m/s], ln mass) - the mass spans orders
-of magnitude - with a pseudo-inverse, so that an unidentifiable direction shows as a huge
-variance instead of an error.  Correlations near +-1 flag degeneracies: a trench's size is
-set mostly by the impact energy, so mass and speed trade against each other.
+of magnitude - from the SVD of the Jacobian with its columns scaled to unit norm, so that
+a direction the residuals do not determine shows as an infinite variance (with a warning)
+instead of an error or a spurious zero.  Correlations near +-1 flag degeneracies: a
+trench's size is set mostly by the impact energy and angle (on the reduced configuration of
+the tests the angle trades against the mass: correlation -0.96 measured).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -30,59 +33,6 @@ from .ensemble import base_params, sharded_map
 from .fit import NAMES, residual_fn, with_values
 from .losses import Weights, outcome_residuals
 from .targets import Target
-
-
-class Laplace(NamedTuple):
-    x: np.ndarray  # (3,) angle [rad], speed [m/s], mass [kg]
-    covariance: np.ndarray  # (3, 3) in (angle, speed, ln mass)
-    std: np.ndarray  # (3,) angle [rad], speed [m/s], mass [kg] (linearised)
-    correlation: np.ndarray  # (3, 3)
-    jacobian: np.ndarray  # (m, 3) of r / sigma w.r.t. (angle, speed, ln mass)
-    sigma: float
-
-    def table(self) -> str:
-        a, v, m = self.x
-        sa, sv, sm = self.std
-        lines = [f"angle  {math.degrees(a):10.3f} +- {math.degrees(sa):.3g} deg",
-                 f"speed  {v:10.1f} +- {sv:.3g} m/s",
-                 f"mass   {m:10.4g} +- {sm:.3g} kg ({sm / m:.2%})",
-                 "correlation (angle, speed, ln mass):"]
-        for name, row in zip(NAMES, self.correlation):
-            lines.append(f"  {name:6s}" + "".join(f"{c:+8.3f}" for c in row))
-        return "\n".join(lines)
-
-
-def gauss_newton(jac: np.ndarray, sigma: float = 1.0) -> np.ndarray:
-    """``sigma^2 pinv(J^T J)`` for residual Jacobian ``J`` (rows: residuals)."""
-    J = np.asarray(jac, float) / sigma
-    return np.linalg.pinv(J.T @ J, rcond=1e-12, hermitian=True)
-
-
-def laplace(target: Target, cfg: gz.GrazingConfig, x, *, base: gz.ImpactParams | None = None,
-            weights: Weights = Weights(), sigma: float = 0.05) -> Laplace:
-    """Laplace covariance at ``x`` = (angle [rad], speed [m/s], mass [kg]) (the optimum of a
-    fit) from the forward-mode Jacobian of the residuals."""
-    if not sigma > 0:
-        raise ValueError(f"sigma = {sigma!r} is invalid: must be > 0")
-    base = base if base is not None else cfg.nominal()
-    x = np.asarray(x, float)
-    res = residual_fn(target, cfg, base, weights, forward_mode=True)
-    # in (angle, speed, ln mass): x = (a, v, exp(l))
-    f = lambda y: res(jnp.stack([y[0], y[1], jnp.exp(y[2])]))  # noqa: E731
-    y = jnp.asarray([x[0], x[1], math.log(x[2])])
-    J = np.asarray(jax.jit(jax.jacfwd(f))(y)) / sigma
-    cov = gauss_newton(J)
-    d = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    corr = cov / np.where(np.outer(d, d) > 0, np.outer(d, d), 1.0)
-    std = np.asarray([d[0], d[1], x[2] * d[2]])
-    return Laplace(x=x, covariance=cov, std=std, correlation=corr, jacobian=J, sigma=sigma)
-
-
-class Slice(NamedTuple):
-    axes: tuple[int, int]  # which parameters vary (indices into NAMES)
-    values: tuple[np.ndarray, np.ndarray]  # their values on the grid
-    loss: np.ndarray  # (n0, n1)
-    x: np.ndarray  # the centre
 
 
 class _ByValue:
@@ -101,6 +51,109 @@ class _ByValue:
 
     def __eq__(self, other):
         return isinstance(other, _ByValue) and self.key == other.key
+
+
+class Laplace(NamedTuple):
+    x: np.ndarray  # (3,) angle [rad], speed [m/s], mass [kg]
+    covariance: np.ndarray  # (3, 3) in (angle, speed, ln mass); 0 for fixed parameters
+    std: np.ndarray  # (3,) angle [rad], speed [m/s], mass [kg] (linearised); inf: undetermined
+    correlation: np.ndarray  # (3, 3); nan where a parameter is fixed or undetermined
+    jacobian: np.ndarray  # (m, k) of r / sigma w.r.t. the k free (angle, speed, ln mass)
+    sigma: float
+    free: tuple = NAMES  # the parameters the covariance is over (the others held fixed)
+
+    def table(self) -> str:
+        a, v, m = self.x
+        sa, sv, sm = self.std
+        fixed = [name not in self.free for name in NAMES]
+        rows = [f"angle  {math.degrees(a):10.3f} +- {math.degrees(sa):.3g} deg",
+                f"speed  {v:10.1f} +- {sv:.3g} m/s",
+                f"mass   {m:10.4g} +- {sm:.3g} kg ({sm / m:.2%})"]
+        lines = [r if not f else r.split(" +-")[0] + " (held fixed)" for r, f in zip(rows, fixed)]
+        lines.append("correlation (angle, speed, ln mass):")
+        for name, row in zip(NAMES, self.correlation):
+            lines.append(f"  {name:6s}" + "".join(f"{c:+8.3f}" for c in row))
+        return "\n".join(lines)
+
+
+def gauss_newton(jac: np.ndarray, sigma: float = 1.0, rcond: float = 1e-10) -> np.ndarray:
+    """``sigma^2 (J^T J)^-1`` for the residual Jacobian ``J`` (rows: residuals).
+
+    From the SVD of ``J`` with its columns scaled to unit norm, so that the parameters'
+    units do not decide what counts as determined (speed in m/s against an angle in rad
+    puts ``J^T J``'s condition number past 1e12 by the units alone).  A direction whose
+    scaled singular value is at most ``rcond`` times the largest is not determined by the
+    residuals: the parameters it involves get an infinite variance (and NaN covariances),
+    never a zero one."""
+    J = np.asarray(jac, float) / sigma
+    norm = np.linalg.norm(J, axis=0)
+    d = np.where(norm > 0, norm, 1.0)
+    _, s, vt = np.linalg.svd(J / d)  # vt: (k, k) even with fewer residuals than k
+    s = np.concatenate([s, np.zeros(vt.shape[0] - s.shape[0])])
+    ok = s > rcond * s.max() if s.max() > 0 else np.zeros(s.shape, bool)
+    inv = np.where(ok, 1.0 / np.where(ok, s, 1.0) ** 2, 0.0)
+    cov = (vt.T * inv) @ vt / np.outer(d, d)
+    involved = np.any(np.abs(vt[~ok]) > 1e-8, axis=0)
+    cov[involved, :] = np.nan
+    cov[:, involved] = np.nan
+    cov[involved, involved] = np.inf
+    return cov
+
+
+def laplace(target: Target, cfg: gz.GrazingConfig, x, *, base: gz.ImpactParams | None = None,
+            weights: Weights = Weights(), sigma: float = 0.05, free=NAMES) -> Laplace:
+    """Laplace covariance at ``x`` = (angle [rad], speed [m/s], mass [kg]) (the optimum of a
+    fit) from the forward-mode Jacobian of the residuals, over the parameters ``free`` (the
+    others held fixed at ``x``: zero variance, as in a fit that did not move them).
+    Parameters the residuals do not determine get an infinite variance and a warning."""
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise ConfigError(f"sigma = {sigma!r} is invalid: must be a finite number > 0")
+    free = (free,) if isinstance(free, str) else tuple(free)
+    if not free or any(n not in NAMES for n in free):
+        raise ConfigError(f"free = {free!r} is invalid: must be a non-empty subset of {NAMES}")
+    x = np.asarray(x, float)
+    if x.shape != (3,) or not (0 < x[0] <= math.pi / 2 and x[1] > 0 and x[2] > 0):
+        raise ConfigError(f"x = {x.tolist()} is invalid: must be (angle in (0, pi/2] rad, speed "
+                          "> 0 m/s, mass > 0 kg)")
+    base = base if base is not None else cfg.nominal()
+    jac = _jacobian_fn(cfg, _ByValue(base), Weights(*weights), _ByValue(target))
+    y = jnp.asarray([x[0], x[1], math.log(x[2])])
+    cols = [NAMES.index(n) for n in NAMES if n in free]
+    J = np.asarray(jac(y))[:, cols] / sigma
+    cov = np.zeros((3, 3))
+    cov[np.ix_(cols, cols)] = gauss_newton(J)
+    var = np.diag(cov)
+    undetermined = [NAMES[k] for k in cols if not np.isfinite(var[k])]
+    if undetermined:
+        warnings.warn(f"laplace: the residuals do not determine {', '.join(undetermined)} at "
+                      f"x = {x.tolist()} (a zero or degenerate Jacobian): infinite variance",
+                      RuntimeWarning, stacklevel=2)
+    d = np.sqrt(np.maximum(var, 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(d, d)
+    fixed = [k for k in range(3) if k not in cols]
+    corr[fixed, :] = np.nan
+    corr[:, fixed] = np.nan
+    corr[~np.isfinite(corr)] = np.nan
+    std = np.asarray([d[0], d[1], x[2] * d[2]])
+    return Laplace(x=x, covariance=cov, std=std, correlation=corr, jacobian=J, sigma=sigma,
+                   free=tuple(NAMES[k] for k in cols))
+
+
+@functools.lru_cache(maxsize=8)
+def _jacobian_fn(cfg: gz.GrazingConfig, base: _ByValue, weights: Weights, target: _ByValue):
+    """The jitted forward-mode Jacobian of the residuals in (angle, speed, ln mass), one per
+    configuration, impact and target (a second covariance there does not compile again)."""
+    res = residual_fn(target.tree, cfg, base.tree, weights, forward_mode=True)
+    # x = (a, v, exp(l))
+    return jax.jit(jax.jacfwd(lambda y: res(jnp.stack([y[0], y[1], jnp.exp(y[2])]))))
+
+
+class Slice(NamedTuple):
+    axes: tuple[int, int]  # which parameters vary (indices into NAMES)
+    values: tuple[np.ndarray, np.ndarray]  # their values on the grid
+    loss: np.ndarray  # (n0, n1)
+    x: np.ndarray  # the centre
 
 
 @functools.lru_cache(maxsize=8)

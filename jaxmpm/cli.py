@@ -76,6 +76,33 @@ def _sigterm_to_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def guarded(call, out: str, kept: str) -> int:
+    """Run the long job ``call()`` (it returns the exit status): SIGTERM ends it like
+    Ctrl-C, and an interruption (status 130) or a failure (status 1) is one line on stderr
+    saying what ``out`` keeps (``kept``), never a traceback.  Bad input (ConfigError)
+    passes through to :func:`main` (status 2)."""
+    import threading
+
+    # handlers can only be installed from the main thread
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt) if main_thread else None
+    try:
+        return call()
+    except KeyboardInterrupt:
+        print(f"jaxmpm: interrupted; {out} keeps {kept}", file=sys.stderr)
+        return 130
+    except ConfigError:
+        raise
+    except Exception as e:
+        msg = str(e).strip().splitlines()
+        print(f"jaxmpm: failed: {msg[0] if msg else type(e).__name__} ({out} keeps {kept})",
+              file=sys.stderr)
+        return 1
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
 def cmd_run(args) -> int:
     from . import scenarios
     from .io import check_writable
@@ -91,34 +118,18 @@ def cmd_run(args) -> int:
         setup = scenario.builder(config)  # may raise ConfigError (e.g. dt above the CFL limit)
     for w in caught:
         print(f"jaxmpm: warning: {w.message}", file=sys.stderr)
-    import threading
-
     from .driver import run, run_grazing, run_orbits
 
-    # SIGTERM ends a run like Ctrl-C (the file keeps every finished chunk); handlers can
-    # only be installed from the main thread
-    main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt) if main_thread else None
     runner = {"orbits": run_orbits, "grazing": run_grazing}.get(scenario.kind, run)
     kw = {"resume": True} if args.resume else {}
-    try:
+
+    def job():
         runner(setup, args.out, scenario.name, progress=not args.quiet, **kw)
-    except KeyboardInterrupt:
-        print(f"jaxmpm: interrupted; {args.out} keeps every finished chunk "
-              "(status = interrupted)", file=sys.stderr)
-        return 130
-    except ConfigError:
-        raise
-    except Exception as e:
-        msg = str(e).strip().splitlines()
-        print(f"jaxmpm: run failed: {msg[0] if msg else type(e).__name__} "
-              f"({args.out} keeps the steps before the failure)", file=sys.stderr)
-        return 1
-    finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous)
-    print(f"wrote {args.out}")
-    return 0
+        print(f"wrote {args.out}")
+        return 0
+
+    return guarded(job, args.out, "every finished chunk (its status says interrupted or "
+                   "failed)")
 
 
 def cmd_info(args) -> int:
@@ -331,7 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(fn=cmd_plot)
     p = sub.add_parser("fit", help="fit impact angle, speed and mass to a target (optax)")
     p.add_argument("target", help="valles, phobos-deimos, valles+phobos-deimos, or a finished "
-                   "grazing-mars run file whose trench is the target")
+                   "grazing-mars run file whose trench is the target (its configuration is "
+                   "then the fit's: --set changes it, and angle, speed or mass move the "
+                   "start off the run's own impact)")
     p.add_argument("--out", required=True, help="output HDF5 file (written every iteration)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="grazing-mars parameter (repeatable); angle, speed and mass set the "
@@ -340,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--starts", type=int, default=1,
                    help="number of starts: the given one and perturbations of it (1)")
     p.add_argument("--optimizer", default="adam", help="adam (default) or lbfgs")
-    p.add_argument("--lr", type=float, default=0.1, help="Adam learning rate (0.1)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (0.1)")
     p.add_argument("--mode", default="forward", help="forward (jacfwd, default) or reverse")
     p.add_argument("--free", default="angle,speed,mass",
                    help="parameters fitted, comma-separated (angle,speed,mass)")
@@ -349,13 +362,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-laplace", action="store_true",
                    help="skip the Laplace covariance at the optimum")
     p.add_argument("--slice", type=int, default=0, metavar="N",
-                   help="also evaluate an N x N loss slice in speed and mass (0: none)")
+                   help="also evaluate an N x N loss slice in speed and mass about the "
+                   "optimum, N odd (0: none)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=cmd_fit)
     p = sub.add_parser("fit-properties", help="fit material constants and layer thicknesses "
                        "to a target (reverse mode)")
     p.add_argument("target", help="valles, phobos-deimos, valles+phobos-deimos, or a finished "
-                   "grazing-mars run file whose trench is the target")
+                   "grazing-mars run file whose trench is the target (its configuration is "
+                   "then the fit's; --set changes it)")
     p.add_argument("--free", required=True, metavar="FIELD:NAME,...",
                    help="entries fitted, comma-separated, e.g. layers:ice,cohesion:soil; FIELD "
                    "is youngs_modulus, density, cohesion, friction, yield_max, tension or "

@@ -41,17 +41,18 @@ def _units_2d(unit: str, dim: int) -> str:
     return per_length.get(unit, unit) if dim == 2 else unit
 
 
-def check_writable(path: str) -> None:
-    """Refuse an output path that cannot be written, before anything runs."""
+def check_writable(path: str, name: str = "--out") -> None:
+    """Refuse an output path that cannot be written, before anything runs (``name``: the
+    parameter, for the message)."""
     path = os.fspath(path)
     parent = os.path.dirname(os.path.abspath(path))
     if os.path.isdir(path):
-        raise ConfigError(f"--out = {path!r} cannot be written: it is a directory")
+        raise ConfigError(f"{name} = {path!r} cannot be written: it is a directory")
     if not os.path.isdir(parent):
-        raise ConfigError(f"--out = {path!r} cannot be written: directory {parent!r} does not "
+        raise ConfigError(f"{name} = {path!r} cannot be written: directory {parent!r} does not "
                           "exist")
     if not os.access(parent, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
-        raise ConfigError(f"--out = {path!r} cannot be written: permission denied")
+        raise ConfigError(f"{name} = {path!r} cannot be written: permission denied")
 
 
 class _Writer:

@@ -210,6 +210,17 @@ def test_fit_refuses_bad_input_before_compiling(synthetic):
             inf.fit(synthetic, CFG, [TRUTH], progress=False, **kw)
     with pytest.raises(ConfigError, match="does not fit the patch"):
         inf.fit(inf.named("valles"), CFG, [TRUTH], progress=False)
+    for target, kw, match in ((inf.Target(), {}, "target = "),
+                              (inf.named("valles", 1e-9), {}, "shorter than two"),
+                              (synthetic, {"starts": [(0.2, 1e4)]}, "start 0 = "),
+                              (synthetic, {"out": "/nonexistent/fit.h5"}, "out = ")):
+        with pytest.raises(ConfigError, match=match):
+            inf.fit(target, CFG, kw.pop("starts", [TRUTH]), progress=False, **kw)
+    for scale, match in ((float("inf"), "scale = inf"), (0.0, "scale = 0")):
+        with pytest.raises(ConfigError, match=match):
+            inf.named("valles", scale)
+    with pytest.raises(ConfigError, match="Valles trench only"):
+        inf.named("phobos-deimos", 0.5)
 
 
 def test_lbfgs_and_nonfinite_guard():
@@ -231,6 +242,42 @@ def test_lbfgs_and_nonfinite_guard():
     np.testing.assert_array_equal(np.asarray(upd), 0.0)
 
 
+def test_a_step_into_a_failing_region_is_halved_back_then_the_start_stops():
+    """The simulation is deterministic, so a skipped step at a non-finite point would meet
+    it again: the step is halved back towards the last finite point, and after
+    fit.HALVINGS halvings in a row the start stops with a warning, its best iteration
+    standing.  Here the loss (u - 3)^2 is NaN from u = 1.5 on, and Adam (step ~1) walks
+    into it."""
+    from inference.fit import HALVINGS, _compiled, _iterate
+
+    f = lambda u: jnp.where(u[0] < 1.5, (u[0] - 3.0) ** 2, jnp.nan)  # noqa: E731
+    opt = _optimizer("adam", 1.0, 10.0, 20)
+    vg, update = _compiled(f, opt, "adam")
+    with pytest.warns(RuntimeWarning, match=f"not finite at iteration .* halved {HALVINGS} times"):
+        rows, best = _iterate(
+            vg, update, opt, np.zeros(1), 20, 0.0, np.asarray, lambda u, g: np.asarray(g),
+            None, None, lambda v, x: {"loss": f"{v:.3g}"})
+    x, loss = rows["x"][:, 0], rows["loss"]
+    assert np.isnan(loss[-1]) and len(loss) < 20
+    finite = np.isfinite(loss)
+    assert np.all(x[finite] < 1.5) and np.all(x[~finite] >= 1.5)
+    assert best[0] == loss[finite].min() and best[1][0] == x[finite][np.argmin(loss[finite])]
+    # NaN at the start: nothing to go back to
+    with pytest.warns(RuntimeWarning, match="iteration 1"):
+        rows, best = _iterate(
+            vg, update, opt, np.full(1, 2.0), 20, 0.0, np.asarray, lambda u, g: np.asarray(g),
+            None, None, lambda v, x: {})
+    assert len(rows["loss"]) == 1 and best[1] is None
+
+
+def test_perturbed_starts_move_only_the_free_parameters():
+    starts = inf.perturbed_starts(TRUTH, 4, free=("angle",))
+    assert len(starts) == 4 and np.all(starts[0] == TRUTH)
+    for s in starts[1:]:
+        assert s[0] != TRUTH[0] and s[1] == TRUTH[1] and s[2] == TRUTH[2]
+    assert all(np.all(s != TRUTH) for s in inf.perturbed_starts(TRUTH, 3)[1:])
+
+
 # ------------------------------------------------------------------------- uncertainty
 def test_gauss_newton_is_exact_for_a_linear_model():
     rng = np.random.default_rng(0)
@@ -238,6 +285,26 @@ def test_gauss_newton_is_exact_for_a_linear_model():
     sigma = 0.3
     np.testing.assert_allclose(inf.gauss_newton(X, sigma), sigma**2 * np.linalg.inv(X.T @ X),
                                rtol=1e-10)
+
+
+def test_gauss_newton_is_exact_for_badly_scaled_columns_and_flags_undetermined_ones():
+    """Columns in different units (a speed in m/s next to an angle in rad) with a near
+    degeneracy: J^T J's condition number 1.5e14, past a pseudo-inverse's cut-off, which gave
+    the weak direction a variance 1e-22 of the true one; from the column-scaled SVD the
+    covariance is the exact inverse (3.4e-10 measured).  A direction the residuals do not
+    see at all gets an infinite variance, never a zero one."""
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(50, 3))
+    X[:, 2] = X[:, 1] + 1e-3 * rng.normal(size=50)
+    J = X * np.array([1.0, 1e-4, 1.0])
+    exact = np.linalg.inv(J.T @ J)
+    assert np.linalg.cond(J.T @ J) > 1e14
+    np.testing.assert_allclose(inf.gauss_newton(J), exact, rtol=1e-8)
+    J[:, 2] = 0.0  # the third parameter changes nothing
+    cov = inf.gauss_newton(J)
+    assert cov[2, 2] == np.inf and np.isnan(cov[0, 2])
+    np.testing.assert_allclose(cov[:2, :2], np.linalg.inv(J[:, :2].T @ J[:, :2]), rtol=1e-8)
+    assert np.all(np.isinf(np.diag(inf.gauss_newton(np.zeros((4, 3))))))
 
 
 def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synthetic):
@@ -263,6 +330,18 @@ def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synt
         assert np.linalg.norm(fd - col) < 1e-3 * np.linalg.norm(col), k  # measured 1e-4
     assert lap.correlation[0, 2] < -0.9
     assert "correlation" in lap.table()
+    # with the speed held fixed (a fit with free=("angle", "mass")): the covariance of the
+    # other two alone, from the same Jacobian's columns (compiled once: cached)
+    held = inf.laplace(synthetic, CFG, x, sigma=0.05, free=("angle", "mass"))
+    np.testing.assert_allclose(held.jacobian, lap.jacobian[:, [0, 2]], rtol=1e-12)
+    np.testing.assert_allclose(held.covariance[np.ix_([0, 2], [0, 2])],
+                               inf.gauss_newton(lap.jacobian[:, [0, 2]]), rtol=1e-12)
+    assert held.std[1] == 0 and np.all(held.covariance[1] == 0)
+    assert held.free == ("angle", "mass") and "speed" in held.table().split("held fixed")[0]
+    for kw, match in (({"sigma": 0.0}, "sigma"), ({"free": ("depth",)}, "free"),
+                      ({"x": TRUTH[:2]}, "x = "), ({"x": TRUTH * [1, 1, 0]}, "x = ")):
+        with pytest.raises(ConfigError, match=match):
+            inf.laplace(synthetic, CFG, kw.pop("x", x), **kw)
 
 
 def test_landscape_slice_is_the_loss_and_compiles_once(truth_outcome, synthetic, tmp_path):
@@ -309,6 +388,15 @@ def test_ensemble_refuses_bad_rows():
         inf.ensemble([TRUTH, [2.0, 1e4, 1e18]], CFG)
     with pytest.raises(ConfigError, match="batch shape"):
         inf.ensemble(np.zeros((2, 2)), CFG)
+    with pytest.raises(ConfigError, match="out = "):  # before anything runs
+        inf.ensemble([TRUTH], CFG, out="/nonexistent/ens.h5")
+    key = jax.random.key(0)
+    for call, match in ((lambda: inf.isotropic_angles(key, -1), "n = -1"),
+                        (lambda: inf.random(key, 0), "n = 0"),
+                        (lambda: inf.random(key, 4, speed=(15e3, 6e3)), "speed = "),
+                        (lambda: inf.random(key, 4, mass=(-1.0, 1e19)), "mass = ")):
+        with pytest.raises(ConfigError, match=match):
+            call()
 
 
 SHARDED = r"""
@@ -361,9 +449,8 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
     sets += ["--set", "mpm_duration=15"]
     run, fit = str(tmp_path / "run.h5"), str(tmp_path / "fit.h5")
     assert main(["run", "grazing-mars", "--out", run, "--quiet", *sets]) == 0
-    fit_sets = [a for s in sets[1::2] if not s.startswith("frames") for a in ("--set", s)]
-    assert main(["fit", run, "--out", fit, "--steps", "3", "--quiet", "--set", "angle=13",
-                 *fit_sets]) == 0
+    # the run's configuration is the fit's (from its file): only the start is set
+    assert main(["fit", run, "--out", fit, "--steps", "3", "--quiet", "--set", "angle=13"]) == 0
     capsys.readouterr()
     assert main(["info", fit]) == 0
     text = capsys.readouterr().out
@@ -374,10 +461,11 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
         loss = f["starts/0/loss"][...]
         assert loss.shape == (3,) and loss[-1] < loss[0]
         assert f["laplace/covariance"].shape == (3, 3)
+        assert list(f.attrs["free"]) == ["angle", "speed", "mass"]
     # the material side: the topsoil's thickness fitted to the same trench from 13 deg
     props = str(tmp_path / "props.h5")
     assert main(["fit-properties", run, "--free", "layers:topsoil", "--out", props, "--steps",
-                 "2", "--quiet", "--set", "angle=13", *fit_sets]) == 0
+                 "2", "--quiet", "--set", "angle=13"]) == 0
     assert "best: loss" in capsys.readouterr().out
     with h5py.File(props) as f:
         assert f.attrs["kind"] == "fit-properties"
@@ -392,10 +480,41 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
                          "ImpactParams"),
                         (["fit", "valles", "--out", fit, "--optimizer", "sgd"], "--optimizer"),
                         (["fit", "valles", "--out", fit, "--set", "angle=95"], "angle"),
+                        (["fit", run, "--out", fit, "--target-scale", "2"], "run file"),
+                        (["fit", "valles", "--out", fit, "--target-scale", "inf"],
+                         "--target-scale = inf"),
+                        (["fit", "valles", "--out", fit, "--slice", "4"], "odd"),
+                        (["fit", "valles", "--out", fit, "--optimizer", "lbfgs", "--lr", "1"],
+                         "--lr"),
                         (["fit", run, "--out", fit, "--set", "spacing=50e3"], "bins")):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert match in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_long_cli_jobs_end_in_one_line_when_interrupted_or_failing(capsys):
+    """Ctrl-C (or SIGTERM) during a fit or run: status 130; a failure: status 1; one line
+    saying what the file keeps, never a traceback; bad input still reaches main (status 2)."""
+    from jaxmpm.cli import guarded
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    def failing():
+        raise FloatingPointError("every iteration gave a non-finite loss\nmore detail")
+
+    def bad():
+        raise ConfigError("x = 1 is invalid")
+
+    assert guarded(interrupted, "fit.h5", "every finished iteration") == 130
+    assert capsys.readouterr().err == ("jaxmpm: interrupted; fit.h5 keeps every finished "
+                                       "iteration\n")
+    assert guarded(failing, "fit.h5", "every finished iteration") == 1
+    err = capsys.readouterr().err
+    assert err.startswith("jaxmpm: failed: every iteration") and len(err.splitlines()) == 1
+    with pytest.raises(ConfigError):
+        guarded(bad, "fit.h5", "")
+    assert guarded(lambda: 0, "fit.h5", "") == 0
 
 
 def test_multihost_example_runs_in_two_processes(tmp_path):
