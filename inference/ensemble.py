@@ -230,14 +230,28 @@ def plot(xs, res: Summary, out_dir) -> list[str]:
     fig.savefig(files[-1], dpi=110)
     plt.close(fig)
     fig, axs = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    cap = np.maximum(res.soft_captured_mass, 1e-30)
+    cap = np.asarray(res.soft_captured_mass, float)
+    some = cap > 0
     for ax, x, lab, c, clab in ((axs[0], v, "speed [km/s]", np.log10(m), "log10 mass [kg]"),
                                 (axs[1], m, "impactor mass [kg]", v, "speed [km/s]")):
-        sc = ax.scatter(x, cap, c=c, cmap="viridis")
-        ax.set(xlabel=lab, ylabel="soft captured mass [kg]", yscale="log")
+        lo, hi = float(np.min(c)), float(np.max(c))
+        norm = matplotlib.colors.Normalize(lo, hi if hi > lo else lo + 1.0)
+        sc = ax.scatter(x[some], cap[some], c=c[some], cmap="viridis", norm=norm)
+        if some.any():
+            ax.set_yscale("log")
+        if not some.all():  # none captured: on the axis floor, not at a made-up mass
+            floor = 0.5 * cap[some].min() if some.any() else 0.0
+            ax.scatter(x[~some], np.full((~some).sum(), floor), c=c[~some], cmap="viridis",
+                       norm=norm, marker="v", label="none captured")
+            ax.legend(loc="best", fontsize=8)
+        ax.set(xlabel=lab, ylabel="soft captured mass [kg]")
         if x is m:
             ax.set_xscale("log")
-        fig.colorbar(sc, ax=ax, label=clab)
+        if hi > lo:
+            fig.colorbar(sc, ax=ax, label=clab)
+        else:  # one value in every run: say it rather than draw a one-colour bar
+            ax.set_title(f"{clab.replace(' [', ' = ' + f'{lo:.3g} [', 1)} in every run",
+                         fontsize=9)
     fig.suptitle("captured debris (smooth capture weight x mass)")
     files.append(os.path.join(out_dir, "ensemble_capture.png"))
     fig.savefig(files[-1], dpi=110)

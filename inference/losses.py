@@ -30,7 +30,8 @@ is then zero: nothing to pull on).
 
 Combined (:func:`residuals`, :func:`loss`): ``sqrt(weights.trench) r_trench`` and
 ``sqrt(weights.orbit) r_orbit`` concatenated.  Default weights 1 and 1: each part is
-already dimensionless and O(1) for an O(1) relative mismatch.
+dimensionless and O(1) for an O(1) relative mismatch (but with nothing captured the
+captured-mass term is ``log(1e-3)^2 = 47.7``, which dominates the sum).
 
 Each loss is exactly zero on its own target (tests) and has finite gradients wherever the
 simulation is defined.

@@ -213,7 +213,10 @@ def plot_slice(sl: Slice, path: str, truth=None):
     fig.colorbar(cs, ax=ax, label="log10 loss")
     ax.plot(sl.x[sl.axes[0]] * s0, sl.x[sl.axes[1]] * s1, "w*", ms=12, label="fit")
     if truth is not None:
-        ax.plot(truth[sl.axes[0]] * s0, truth[sl.axes[1]] * s1, "r+", ms=12, label="truth")
+        held = [k for k in range(3) if k not in sl.axes][0]
+        on_plane = np.isclose(truth[held], sl.x[held], rtol=1e-9)
+        ax.plot(truth[sl.axes[0]] * s0, truth[sl.axes[1]] * s1, "r+", ms=12,
+                label="truth" if on_plane else f"truth (projected: its {NAMES[held]} differs)")
     ax.set(xlabel=l0, ylabel=l1, title="loss landscape slice")
     if sl.axes[1] == 2:
         ax.set_yscale("log")

@@ -22,7 +22,7 @@ import jaxmpm
 from jaxmpm import grazing as gz
 
 SMALL = os.environ.get("JAXMPM_NOTEBOOK_SMALL") == "1"
-if SMALL:  # about 400 patch particles, 40 s of MPM (what the test suite runs)
+if SMALL:  # 600 patch particles, 40 s of MPM (what the test suite runs)
     cfg = gz.GrazingConfig(length=600e3, width=300e3, spacing=30e3, impactor_particles=33,
                            layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)),
                            mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3,
@@ -45,7 +45,7 @@ run = jax.jit(lambda p: jaxmpm.simulate(p, cfg))
 t0 = time.perf_counter()
 out = jax.block_until_ready(run(params))
 print(f"simulate: {time.perf_counter() - t0:.1f} s (with compilation)")
-print(f"zone entry at t = {float(out.entry_time):.2f} s before first contact")"""),
+print(f"zone entry {-float(out.entry_time):.2f} s before first contact")"""),
     ("md", """## The regimes in the mass budget
 Mass on the grid (MPM), in free flight off the grid, and landed, during the MPM phase: the
 fast straight-line ejecta leave first, then the curving debris while the trench is cut."""),
@@ -99,10 +99,11 @@ print(moon_table(fragments(np.asarray(e.r)[cap], np.asarray(e.v)[cap], mass[cap]
 ENSEMBLE = [
     ("md", """# 02 · An ensemble
 
-`inference.ensemble` runs `simulate` over a batch of parameters as one `vmap`, sharded across
-all local devices (`jax.sharding`; on a CPU, set
-`XLA_FLAGS=--xla_force_host_platform_device_count=2` before JAX starts to use two cores as two
-devices). Here: a sweep in angle and speed, then the isotropic-flux angle distribution."""),
+`inference.ensemble` runs `simulate` over a batch of parameters as one compiled program,
+sharded across all local devices (`jax.sharding`): each device runs its share vmapped on an
+accelerator, one member after another on a CPU, where one run already keeps the cores busy
+(on a CPU, set `XLA_FLAGS=--xla_force_host_platform_device_count=2` before JAX starts to use
+two cores as two devices). Here: a sweep in angle and speed, then the isotropic-flux angle distribution."""),
     ("code", SETUP),
     ("code", """import inference as inf
 angles = np.radians([10.0, 45.0] if SMALL else [5.0, 10.0, 20.0, 45.0])

@@ -1,6 +1,6 @@
 """Inference: targets, losses, gradients, fitting with uncertainty, ensembles.
 
-Runs on the reduced grazing configuration of test_grazing (400 patch particles), float64.
+Runs on the reduced grazing configuration of test_grazing (600 patch particles), float64.
 """
 
 import dataclasses
