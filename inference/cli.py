@@ -42,8 +42,11 @@ def _config(args, scenario):
     return scenario.config(sets)
 
 
-def _target(name: str, scale: float, fit_cfg):
+def _target(name: str, scale: float, fit_cfg, out: str):
     if name in tg.TARGETS:
+        if scale != 1.0 and "valles" not in name:
+            raise ConfigError(f"--target-scale = {scale!r} is invalid with TARGET {name!r}: "
+                              "it scales the Valles trench only")
         return tg.named(name, scale)
     from jaxmpm.io import read
 
@@ -53,6 +56,9 @@ def _target(name: str, scale: float, fit_cfg):
     if scale != 1.0:
         raise ConfigError(f"--target-scale = {scale!r} is invalid with a run file as TARGET: it "
                           "scales the Valles trench only")
+    if os.path.exists(out) and os.path.samefile(out, name):
+        raise ConfigError(f"--out = {out!r} is invalid: it is the TARGET run file, which the "
+                          "fit would overwrite")
     with read(name, "TARGET") as f:
         if f.attrs.get("kind") != "grazing" or "outcome/trench/smooth_depth" not in f:
             raise ConfigError(f"TARGET = {name!r} is invalid: must be one of "
@@ -110,7 +116,7 @@ def cmd_fit(args) -> int:
                           f"subset of {','.join(NAMES)}")
     check_writable(args.out)
     setup = scenario.builder(config)
-    target = _target(args.target, args.target_scale, setup.cfg)
+    target = _target(args.target, args.target_scale, setup.cfg, args.out)
     p = setup.params
     x0 = np.asarray([float(p.angle), float(p.speed), float(p.mass)])
     starts = perturbed_starts(x0, args.starts, free=free)
@@ -180,7 +186,7 @@ def cmd_fit_properties(args) -> int:
     check_writable(args.out)
     setup = scenario.builder(config)
     entries(setup.cfg, free)  # names checked before the target is read
-    target = _target(args.target, args.target_scale, setup.cfg)
+    target = _target(args.target, args.target_scale, setup.cfg, args.out)
 
     def job():
         res = fit_properties(target, setup.cfg, setup.params, free, steps=args.steps,
@@ -205,8 +211,12 @@ def info(path, f) -> int:
             print(f"start {int(k) + 1}:     no finished iteration")
             continue
         x0, x1 = g["x"][0], g["x"][-1]
+        loss = g["loss"][...]
+        stopped = "" if np.isfinite(loss[-1]) else (
+            " (stopped where the loss is not finite; best "
+            f"{np.nanmin(loss) if np.isfinite(loss).any() else float('nan'):.4g})")
         print(f"start {int(k) + 1}:     {g['loss'].shape[0]} iterations, loss {g['loss'][0]:.4g}"
-              f" -> {g['loss'][-1]:.4g}; angle {math.degrees(x0[0]):.2f} -> "
+              f" -> {g['loss'][-1]:.4g}{stopped}; angle {math.degrees(x0[0]):.2f} -> "
               f"{math.degrees(x1[0]):.2f} deg, speed {x0[1]:.0f} -> {x1[1]:.0f} m/s, mass "
               f"{x0[2]:.3g} -> {x1[2]:.3g} kg")
     if "best" in f:
@@ -220,8 +230,12 @@ def info(path, f) -> int:
         g = f["laplace"]
         s = g["std"][...]
         c = g["correlation"][...]
-        print(f"laplace:     sigma {float(g.attrs['sigma']):g} (relative); std angle "
-              f"{math.degrees(s[0]):.3g} deg, speed {s[1]:.3g} m/s, mass {s[2]:.3g} kg")
+        free = list(g.attrs.get("free", ["angle", "speed", "mass"]))
+        std = [f"{n} " + (v if n in free else "held fixed") for n, v in zip(
+            ("angle", "speed", "mass"),
+            (f"{math.degrees(s[0]):.3g} deg", f"{s[1]:.3g} m/s", f"{s[2]:.3g} kg"))]
+        print(f"laplace:     sigma {float(g.attrs['sigma']):g} (relative); std "
+              + ", ".join(std))
         print(f"correlation: angle-speed {c[0, 1]:+.3f}, angle-ln mass {c[0, 2]:+.3f}, "
               f"speed-ln mass {c[1, 2]:+.3f}")
     return 0

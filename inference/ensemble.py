@@ -231,7 +231,7 @@ def plot(xs, res: Summary, out_dir) -> list[str]:
     plt.close(fig)
     fig, axs = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     cap = np.asarray(res.soft_captured_mass, float)
-    some = cap > 0
+    some = cap > 0  # (a failed run, NaN, is neither drawn nor counted as none captured)
     for ax, x, lab, c, clab in ((axs[0], v, "speed [km/s]", np.log10(m), "log10 mass [kg]"),
                                 (axs[1], m, "impactor mass [kg]", v, "speed [km/s]")):
         lo, hi = float(np.min(c)), float(np.max(c))
@@ -239,9 +239,10 @@ def plot(xs, res: Summary, out_dir) -> list[str]:
         sc = ax.scatter(x[some], cap[some], c=c[some], cmap="viridis", norm=norm)
         if some.any():
             ax.set_yscale("log")
-        if not some.all():  # none captured: on the axis floor, not at a made-up mass
+        none = cap == 0
+        if none.any():  # none captured: on the axis floor, not at a made-up mass
             floor = 0.5 * cap[some].min() if some.any() else 0.0
-            ax.scatter(x[~some], np.full((~some).sum(), floor), c=c[~some], cmap="viridis",
+            ax.scatter(x[none], np.full(none.sum(), floor), c=c[none], cmap="viridis",
                        norm=norm, marker="v", label="none captured")
             ax.legend(loc="best", fontsize=8)
         ax.set(xlabel=lab, ylabel="soft captured mass [kg]")

@@ -237,8 +237,8 @@ def check_target(target: Target, cfg: gz.GrazingConfig) -> None:
     if not target.trench.extent() >= 2 * bin_size:
         raise ConfigError(
             f"target {target.trench.name}: length {target.trench.extent():.3g} m is shorter "
-            f"than two of the patch's trench bins ({bin_size / 1e3:.0f} km each): raise its "
-            "scale, or refine the spacing")
+            f"than two of the patch's trench bins ({bin_size:.3g} m each): raise its scale, or "
+            "refine the spacing")
 
 
 def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0,
@@ -246,8 +246,9 @@ def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0,
     """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (relative ``spread`` on the
     speed above escape and the log mass, and on the angle), clipped to the bounds; only the
     parameters in ``free`` are perturbed (the others are held fixed by the fit)."""
-    if any(name not in NAMES for name in free):
-        raise ConfigError(f"free = {tuple(free)!r} is invalid: must be a subset of {NAMES}")
+    free = (free,) if isinstance(free, str) else tuple(free)
+    if not free or any(name not in NAMES for name in free):
+        raise ConfigError(f"free = {free!r} is invalid: must be a non-empty subset of {NAMES}")
     rng = np.random.default_rng(seed)
     out = [np.asarray(x0, float)]
     for _ in range(n - 1):
@@ -362,14 +363,15 @@ HALVINGS = 3
 
 def _iterate(vg, update, opt, u0, steps, tol, physical, grad_physical, writer, bar, postfix,
              label="fit"):
-    """One start of a fit: ``steps`` optimiser updates from ``u0`` (unbounded), each
-    iteration's physical values, loss and gradient recorded (and written, flushed); returns
-    the rows and the best finite (loss, values).
+    """One start of a fit: at most ``steps`` evaluations from ``u0`` (unbounded), each
+    one's physical values, loss and gradient recorded (and written, flushed) as a row;
+    returns the rows and the best finite (loss, values).
 
     The simulation is deterministic, so skipping a step at a point where the loss or the
     gradient is not finite would meet the same point again: the step is halved back towards
     the last finite point instead (:data:`HALVINGS` times), and then the start stops with a
-    warning (its best iteration stands)."""
+    warning (its best iteration stands).  The non-finite evaluations are rows too, and count
+    towards ``steps``."""
     u = jnp.asarray(u0)
     with jax.numpy_dtype_promotion("standard"):
         state = opt.init(u)
@@ -407,9 +409,14 @@ def _iterate(vg, update, opt, u0, steps, tol, physical, grad_physical, writer, b
             u = last + 0.5 * (u - last)
             continue
         last, halvings = u, 0
-        if value <= tol:
+        if value <= tol or it == steps - 1:  # (no update whose point is never evaluated)
             break
         u, state = update(u, state, value, g)
+    else:
+        if halvings:
+            warnings.warn(f"{label}: the last {halvings} evaluation(s) were not finite (the "
+                          "steps ran out while halving back); the best iteration stands",
+                          RuntimeWarning, stacklevel=3)
     if bar is not None:
         bar.close()
     return {k: np.asarray(v) for k, v in rows.items()}, best

@@ -86,9 +86,13 @@ def gauss_newton(jac: np.ndarray, sigma: float = 1.0, rcond: float = 1e-10) -> n
     residuals: the parameters it involves get an infinite variance (and NaN covariances),
     never a zero one."""
     J = np.asarray(jac, float) / sigma
+    if not np.all(np.isfinite(J)):
+        raise FloatingPointError("the residual Jacobian is not finite (the simulation's "
+                                 "derivative fails at this point)")
     norm = np.linalg.norm(J, axis=0)
     d = np.where(norm > 0, norm, 1.0)
-    _, s, vt = np.linalg.svd(J / d)  # vt: (k, k) even with fewer residuals than k
+    # J = Q R: R (k x k at most) has J's singular values, without an m x m factor
+    _, s, vt = np.linalg.svd(np.linalg.qr(J / d, mode="r"))  # vt: (k, k) even for m < k
     s = np.concatenate([s, np.zeros(vt.shape[0] - s.shape[0])])
     ok = s > rcond * s.max() if s.max() > 0 else np.zeros(s.shape, bool)
     inv = np.where(ok, 1.0 / np.where(ok, s, 1.0) ** 2, 0.0)
@@ -120,6 +124,9 @@ def laplace(target: Target, cfg: gz.GrazingConfig, x, *, base: gz.ImpactParams |
     y = jnp.asarray([x[0], x[1], math.log(x[2])])
     cols = [NAMES.index(n) for n in NAMES if n in free]
     J = np.asarray(jac(y))[:, cols] / sigma
+    if not np.all(np.isfinite(J)):
+        raise FloatingPointError(f"laplace: the residual Jacobian is not finite at x = "
+                                 f"{x.tolist()} (the simulation's derivative fails there)")
     cov = np.zeros((3, 3))
     cov[np.ix_(cols, cols)] = gauss_newton(J)
     var = np.diag(cov)

@@ -86,6 +86,10 @@ def guarded(call, out: str, kept: str) -> int:
     # handlers can only be installed from the main thread
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt) if main_thread else None
+    shown = warnings.showwarning
+    # warnings (a fit start that stops, an undetermined parameter) as one line each
+    warnings.showwarning = lambda message, *a, **k: print(f"jaxmpm: warning: {message}",
+                                                          file=sys.stderr)
     try:
         return call()
     except KeyboardInterrupt:
@@ -99,6 +103,7 @@ def guarded(call, out: str, kept: str) -> int:
               file=sys.stderr)
         return 1
     finally:
+        warnings.showwarning = shown
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
 

@@ -260,7 +260,11 @@ def test_a_step_into_a_failing_region_is_halved_back_then_the_start_stops():
     x, loss = rows["x"][:, 0], rows["loss"]
     assert np.isnan(loss[-1]) and len(loss) < 20
     finite = np.isfinite(loss)
-    assert np.all(x[finite] < 1.5) and np.all(x[~finite] >= 1.5)
+    # every point after a non-finite one is halfway back to the last finite point
+    for k in np.flatnonzero(~finite[:-1]):
+        last = x[:k][finite[:k]][-1]
+        assert x[k + 1] == last + 0.5 * (x[k] - last), k
+    assert np.all(np.isnan(loss[-1 - HALVINGS:]))  # stopped after HALVINGS halvings
     assert best[0] == loss[finite].min() and best[1][0] == x[finite][np.argmin(loss[finite])]
     # NaN at the start: nothing to go back to
     with pytest.warns(RuntimeWarning, match="iteration 1"):
@@ -276,9 +280,19 @@ def test_perturbed_starts_move_only_the_free_parameters():
     for s in starts[1:]:
         assert s[0] != TRUTH[0] and s[1] == TRUTH[1] and s[2] == TRUTH[2]
     assert all(np.all(s != TRUTH) for s in inf.perturbed_starts(TRUTH, 3)[1:])
+    assert inf.perturbed_starts(TRUTH, 2, free="mass")[1][0] == TRUTH[0]
+    with pytest.raises(ConfigError, match="free = "):
+        inf.perturbed_starts(TRUTH, 2, free=())
 
 
 # ------------------------------------------------------------------------- uncertainty
+def test_gauss_newton_with_fewer_residuals_than_parameters_and_a_nan():
+    cov = inf.gauss_newton(np.array([[1.0, 2.0, 3.0]]))  # one residual: nothing determined
+    assert np.all(np.isinf(np.diag(cov)))
+    with pytest.raises(FloatingPointError, match="not finite"):
+        inf.gauss_newton(np.array([[1.0, np.nan], [0.0, 1.0]]))
+
+
 def test_gauss_newton_is_exact_for_a_linear_model():
     rng = np.random.default_rng(0)
     X = rng.normal(size=(50, 3))
@@ -308,7 +322,7 @@ def test_gauss_newton_is_exact_for_badly_scaled_columns_and_flags_undetermined_o
 
 
 def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synthetic):
-    """The Laplace covariance is ``pinv(J^T J)`` (exact for linear models, above) of the
+    """The Laplace covariance is ``(J^T J)^-1`` (exact for linear models, above) of the
     forward-mode residual Jacobian J, here checked column by column against central
     differences of the residuals in (angle, speed, ln mass).  (A Hessian check is not
     possible: plastic yield makes the outcome piecewise smooth, so gradients jump.  The
@@ -332,12 +346,19 @@ def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synt
     assert "correlation" in lap.table()
     # with the speed held fixed (a fit with free=("angle", "mass")): the covariance of the
     # other two alone, from the same Jacobian's columns (compiled once: cached)
+    from inference.uncertainty import _jacobian_fn
+
+    hits = _jacobian_fn.cache_info().hits
     held = inf.laplace(synthetic, CFG, x, sigma=0.05, free=("angle", "mass"))
+    assert _jacobian_fn.cache_info().hits == hits + 1
     np.testing.assert_allclose(held.jacobian, lap.jacobian[:, [0, 2]], rtol=1e-12)
     np.testing.assert_allclose(held.covariance[np.ix_([0, 2], [0, 2])],
                                inf.gauss_newton(lap.jacobian[:, [0, 2]]), rtol=1e-12)
     assert held.std[1] == 0 and np.all(held.covariance[1] == 0)
-    assert held.free == ("angle", "mass") and "speed" in held.table().split("held fixed")[0]
+    assert np.all(np.isnan(held.correlation[1])) and np.all(np.isnan(held.correlation[:, 1]))
+    lines = held.table().splitlines()
+    assert held.free == ("angle", "mass") and lines[1].endswith("(held fixed)")
+    assert "held fixed" not in lines[0] + lines[2]
     for kw, match in (({"sigma": 0.0}, "sigma"), ({"free": ("depth",)}, "free"),
                       ({"x": TRUTH[:2]}, "x = "), ({"x": TRUTH * [1, 1, 0]}, "x = ")):
         with pytest.raises(ConfigError, match=match):
@@ -481,6 +502,9 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
                         (["fit", "valles", "--out", fit, "--optimizer", "sgd"], "--optimizer"),
                         (["fit", "valles", "--out", fit, "--set", "angle=95"], "angle"),
                         (["fit", run, "--out", fit, "--target-scale", "2"], "run file"),
+                        (["fit", "phobos-deimos", "--out", fit, "--target-scale", "2"],
+                         "--target-scale = 2.0"),
+                        (["fit", run, "--out", run], "TARGET run file"),
                         (["fit", "valles", "--out", fit, "--target-scale", "inf"],
                          "--target-scale = inf"),
                         (["fit", "valles", "--out", fit, "--slice", "4"], "odd"),
@@ -515,6 +539,16 @@ def test_long_cli_jobs_end_in_one_line_when_interrupted_or_failing(capsys):
     with pytest.raises(ConfigError):
         guarded(bad, "fit.h5", "")
     assert guarded(lambda: 0, "fit.h5", "") == 0
+
+    def warns():
+        import warnings
+
+        warnings.warn("fit start 1: the loss is not finite", RuntimeWarning)
+        return 0
+
+    capsys.readouterr()
+    assert guarded(warns, "fit.h5", "") == 0
+    assert capsys.readouterr().err == "jaxmpm: warning: fit start 1: the loss is not finite\n"
 
 
 def test_multihost_example_runs_in_two_processes(tmp_path):
