@@ -323,6 +323,20 @@ def cmd_fit_properties(args) -> int:
     return run_fit(args)
 
 
+def _fit_arguments(p, run_file: str, sets: str):
+    """The arguments ``fit`` and ``fit-properties`` share (``run_file``, ``sets``: what
+    their help adds about a run file as TARGET and about --set)."""
+    p.add_argument("target", help="valles, phobos-deimos, valles+phobos-deimos, or a finished "
+                   "grazing-mars run file whose trench is the target (its configuration is "
+                   f"then the fit's: --set changes it{run_file})")
+    p.add_argument("--out", required=True, help="output HDF5 file (written every iteration)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help=f"grazing-mars parameter (repeatable){sets}")
+    p.add_argument("--target-scale", type=float, default=1.0,
+                   help="scale the Valles trench by this factor (for reduced patches)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="jaxmpm", description="Differentiable MPM simulator of grazing impacts.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -346,14 +360,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="directory for the PNGs")
     p.set_defaults(fn=cmd_plot)
     p = sub.add_parser("fit", help="fit impact angle, speed and mass to a target (optax)")
-    p.add_argument("target", help="valles, phobos-deimos, valles+phobos-deimos, or a finished "
-                   "grazing-mars run file whose trench is the target (its configuration is "
-                   "then the fit's: --set changes it, and angle, speed or mass move the "
-                   "start off the run's own impact)")
-    p.add_argument("--out", required=True, help="output HDF5 file (written every iteration)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="grazing-mars parameter (repeatable); angle, speed and mass set the "
-                   "start")
+    _fit_arguments(p, "; angle, speed or mass move the start off the run's own impact",
+                   "; angle, speed and mass set the start")
     p.add_argument("--steps", type=int, default=30, help="iterations per start (30)")
     p.add_argument("--starts", type=int, default=1,
                    help="number of starts: the given one and perturbations of it (1)")
@@ -362,34 +370,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", default="forward", help="forward (jacfwd, default) or reverse")
     p.add_argument("--free", default="angle,speed,mass",
                    help="parameters fitted, comma-separated (angle,speed,mass)")
-    p.add_argument("--target-scale", type=float, default=1.0,
-                   help="scale the Valles trench by this factor (for reduced patches)")
     p.add_argument("--no-laplace", action="store_true",
                    help="skip the Laplace covariance at the optimum")
     p.add_argument("--slice", type=int, default=0, metavar="N",
                    help="also evaluate an N x N loss slice in speed and mass about the "
                    "optimum, N odd (0: none)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=cmd_fit)
     p = sub.add_parser("fit-properties", help="fit material constants and layer thicknesses "
                        "to a target (reverse mode)")
-    p.add_argument("target", help="valles, phobos-deimos, valles+phobos-deimos, or a finished "
-                   "grazing-mars run file whose trench is the target (its configuration is "
-                   "then the fit's; --set changes it)")
+    _fit_arguments(p, "", ": the impact, and the layer thicknesses the fit starts from")
     p.add_argument("--free", required=True, metavar="FIELD:NAME,...",
                    help="entries fitted, comma-separated, e.g. layers:ice,cohesion:soil; FIELD "
                    "is youngs_modulus, density, cohesion, friction, yield_max, tension or "
                    "layers, NAME a material (or a layer)")
-    p.add_argument("--out", required=True, help="output HDF5 file (written every iteration)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="grazing-mars parameter (repeatable): the impact, and the layer "
-                   "thicknesses the fit starts from")
     p.add_argument("--steps", type=int, default=30, help="Adam iterations (30)")
     p.add_argument("--lr", type=float, default=0.05,
                    help="Adam learning rate in the log of each value (0.05)")
-    p.add_argument("--target-scale", type=float, default=1.0,
-                   help="scale the Valles trench by this factor (for reduced patches)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=cmd_fit_properties)
     return ap
 
