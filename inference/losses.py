@@ -18,7 +18,9 @@ piecewise constant as particles change bins):
 * scale-aware: profile residuals are divided by the target's largest width and depth and
   by ``sqrt(bins)`` (a mean square), and two global terms compare the trench area
   ``integral w ds`` and volume ``integral w d ds`` as logarithms,
-  ``log((X + eps X_t) / ((1 + eps) X_t))`` with ``eps = 1e-3`` (finite for an empty trench).
+  ``log((max(X, 0) + eps X_t) / ((1 + eps) X_t))`` with ``eps = 1e-3`` (finite for an
+  empty trench, and for a negative volume: rows where the soft depth is negative, raised
+  rims and deposits outweighing the excavation, can make ``X`` negative).
 
 Orbits (:func:`orbit_residuals`).  Each particle off the grid at the end of the free
 flight, weighted by ``capture_weight * mass`` (smooth), is compared with the *nearest*
@@ -95,7 +97,9 @@ def _safe_divide(a, b):
 
 
 def _log_ratio(x, target):
-    return jnp.log((x + EPS * target) / ((1 + EPS) * target))
+    # x < 0 (a volume where the raised rims and deposits across the track outweigh the
+    # excavation) counts as empty: the log of a negative number would be NaN
+    return jnp.log((jnp.maximum(x, 0.0) + EPS * target) / ((1 + EPS) * target))
 
 
 def from_profiles(p: Profiles, name: str = "synthetic") -> TrenchTarget:

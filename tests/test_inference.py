@@ -65,8 +65,10 @@ def test_trench_loss_is_zero_on_its_own_target(truth_outcome, synthetic):
 
 
 def test_trench_loss_gradients_are_finite_everywhere(truth_outcome):
-    """Through the depth map: on the simulated one, an empty one and a flat one, against
-    the (scaled) Valles target."""
+    """Through the depth map: on the simulated one, an empty one, a flat one, and one with a
+    net raised surface (in each row one column 0.2 thresholds deep, the others raised by 0.5:
+    positive width, negative soft depth, a negative volume, which gave a NaN loss in a fit),
+    against the (scaled) Valles target."""
     tgt = inf.named("valles", 0.1).trench
     tr = truth_outcome.trench
 
@@ -75,8 +77,14 @@ def test_trench_loss_gradients_are_finite_everywhere(truth_outcome):
         r = inf.trench_residuals(p, tgt)
         return jnp.sum(r * r)
 
+    from inference.losses import threshold
+
+    thr = threshold(CFG)
+    raised = jnp.full_like(tr.smooth_depth, -0.5 * thr).at[:, 0].set(0.2 * thr)
+    p = inf.profiles(tr._replace(smooth_depth=raised), CFG)
+    assert float(jnp.sum(p.width * p.depth)) < 0 < float(jnp.sum(p.width))
     for depth in (tr.smooth_depth, jnp.zeros_like(tr.smooth_depth),
-                  jnp.full_like(tr.smooth_depth, 5e3)):
+                  jnp.full_like(tr.smooth_depth, 5e3), raised):
         v, g = jax.value_and_grad(f)(depth)
         assert np.isfinite(float(v)) and np.all(np.isfinite(np.asarray(g)))
 
