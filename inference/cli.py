@@ -143,9 +143,10 @@ def cmd_fit(args) -> int:
                     g.create_dataset(k, data=getattr(lap, k))
             print(lap.table())
         if args.slice:
-            from .uncertainty import landscape
+            from .uncertainty import landscape, slice_axes
 
-            sl = landscape(target, setup.cfg, [a, v, m], n=args.slice, base=p)
+            sl = landscape(target, setup.cfg, [a, v, m], axes=slice_axes(free), n=args.slice,
+                           base=p)
             with h5py.File(args.out, "a") as f:
                 g = f.create_group("slice")
                 g.attrs["axes"] = [NAMES[k] for k in sl.axes]

@@ -177,6 +177,16 @@ def _slice_member(cfg: gz.GrazingConfig, density: float, azimuth: float, weights
     return f
 
 
+def slice_axes(free=NAMES) -> tuple[int, int]:
+    """The two parameters a loss slice is taken in for a fit of ``free``: speed and mass
+    when all three are fitted, the two fitted ones, or the one fitted and speed (mass for
+    a fit of the speed alone)."""
+    idx = [NAMES.index(n) for n in NAMES if n in free]
+    if len(idx) == 3:
+        return (1, 2)
+    return tuple(sorted(idx if len(idx) == 2 else [idx[0], 1 if idx[0] != 1 else 2]))
+
+
 def landscape(target: Target, cfg: gz.GrazingConfig, x, *, axes=(1, 2), spans=(0.2, 0.5),
               n: int = 5, base: gz.ImpactParams | None = None,
               weights: Weights = Weights(), devices=None) -> Slice:
@@ -194,6 +204,7 @@ def landscape(target: Target, cfg: gz.GrazingConfig, x, *, axes=(1, 2), spans=(0
     base = base if base is not None else cfg.nominal()
     x = np.asarray(x, float)
     vals = [x[k] * (1 + np.linspace(-s, s, n)) for k, s in zip(axes, spans)]
+    vals = [np.clip(v, 1e-3, math.pi / 2) if k == 0 else v for k, v in zip(axes, vals)]
     pts = np.repeat(x[None], n * n, 0)
     g0, g1 = np.meshgrid(*vals, indexing="ij")
     pts[:, axes[0]], pts[:, axes[1]] = g0.ravel(), g1.ravel()

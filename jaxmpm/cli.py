@@ -373,8 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-laplace", action="store_true",
                    help="skip the Laplace covariance at the optimum")
     p.add_argument("--slice", type=int, default=0, metavar="N",
-                   help="also evaluate an N x N loss slice in speed and mass about the "
-                   "optimum, N odd (0: none)")
+                   help="also evaluate an N x N loss slice about the optimum, N odd (0: "
+                   "none), in speed and mass (or in the two --free parameters, or the one "
+                   "and speed or mass)")
     p.set_defaults(fn=cmd_fit)
     p = sub.add_parser("fit-properties", help="fit material constants and layer thicknesses "
                        "to a target (reverse mode)")

@@ -394,6 +394,10 @@ def test_landscape_slice_is_the_loss_and_compiles_once(truth_outcome, synthetic,
     assert _compiled.cache_info().misses == misses
     np.testing.assert_allclose(sl2.loss[1, 1], one, rtol=1e-7)
     assert os.path.getsize(inf.plot_slice(sl, str(tmp_path / "slice.png"), truth=TRUTH)) > 1000
+    from inference.uncertainty import slice_axes
+
+    assert [slice_axes(f) for f in (("angle", "speed", "mass"), ("angle",), ("mass",),
+                                    ("angle", "mass"))] == [(1, 2), (0, 1), (1, 2), (0, 2)]
     for kw, match in (({"axes": (1, 1)}, "axes"), ({"axes": (0, 3)}, "axes"),
                       ({"spans": (0.1, 1.0)}, "spans"), ({"n": 1}, "n = 1")):
         with pytest.raises(ConfigError, match=match):
