@@ -43,6 +43,8 @@ def _config(args, scenario):
 
 
 def _target(name: str, scale: float, fit_cfg, out: str):
+    _check_options((("--target-scale", scale, scale > 0 and math.isfinite(scale),
+                     "a finite number > 0"),))
     if name in tg.TARGETS:
         if scale != 1.0 and "valles" not in name:
             raise ConfigError(f"--target-scale = {scale!r} is invalid with TARGET {name!r}: "
@@ -105,8 +107,6 @@ def cmd_fit(args) -> int:
         ("--lr", args.lr, lr > 0 and math.isfinite(lr), "a finite number > 0"),
         ("--lr", args.lr, args.lr is None or args.optimizer == "adam",
          "left out with --optimizer lbfgs (its line search sets the step)"),
-        ("--target-scale", args.target_scale,
-         args.target_scale > 0 and math.isfinite(args.target_scale), "a finite number > 0"),
         ("--slice", args.slice, args.slice == 0 or (args.slice >= 3 and args.slice % 2),
          "0 or an odd number >= 3 (so that the optimum is a point of the slice)"),
     ))
@@ -175,8 +175,6 @@ def cmd_fit_properties(args) -> int:
     _check_options((
         ("--steps", args.steps, args.steps >= 1, ">= 1"),
         ("--lr", args.lr, args.lr > 0 and math.isfinite(args.lr), "a finite number > 0"),
-        ("--target-scale", args.target_scale,
-         args.target_scale > 0 and math.isfinite(args.target_scale), "a finite number > 0"),
     ))
     items = [n.strip() for n in args.free.split(",") if n.strip()]
     free = [tuple(n.split(":")) for n in items]

@@ -23,6 +23,7 @@ interrupted fit keeps every finished iteration.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -241,14 +242,20 @@ def check_target(target: Target, cfg: gz.GrazingConfig) -> None:
             "refine the spacing")
 
 
+def check_free(free) -> tuple[str, ...]:
+    """``free`` (a name or names of :data:`NAMES`) as a tuple; refuses an empty or unknown one."""
+    free = (free,) if isinstance(free, str) else tuple(free)
+    if not free or any(n not in NAMES for n in free):
+        raise ConfigError(f"free = {free!r} is invalid: must be a non-empty subset of {NAMES}")
+    return free
+
+
 def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0,
                      free=NAMES) -> list[np.ndarray]:
     """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (relative ``spread`` on the
     speed above escape and the log mass, and on the angle), clipped to the bounds; only the
     parameters in ``free`` are perturbed (the others are held fixed by the fit)."""
-    free = (free,) if isinstance(free, str) else tuple(free)
-    if not free or any(name not in NAMES for name in free):
-        raise ConfigError(f"free = {free!r} is invalid: must be a non-empty subset of {NAMES}")
+    free = check_free(free)
     rng = np.random.default_rng(seed)
     out = [np.asarray(x0, float)]
     for _ in range(n - 1):
@@ -306,9 +313,7 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
         if s.shape != (3,):
             raise ConfigError(f"start {k} = {s.tolist()} is invalid: must be (angle [rad], "
                               "speed [m/s], mass [kg]) or ImpactParams")
-    free = (free,) if isinstance(free, str) else tuple(free)
-    if not free or any(n not in NAMES for n in free):
-        raise ConfigError(f"free = {free!r} is invalid: must be a non-empty subset of {NAMES}")
+    free = check_free(free)
     mask = tuple(n in free for n in NAMES)
     base = base if base is not None else cfg.nominal()
     tf = Transform(mass_scale=float(cfg.nominal_mass))
@@ -327,7 +332,7 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
         return {"loss": f"{value:.4g}", "angle": f"{math.degrees(x[0]):.2f}",
                 "speed": f"{x[1]:.0f}", "mass": f"{x[2]:.3g}"}
 
-    try:
+    with _closed_unless_finished(writer):
         for k, u0 in enumerate(us):
             if writer:
                 writer.start(k)
@@ -340,20 +345,29 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
             if value < best[0]:
                 best = (value, x, k)
             history.append(rows)
-    except BaseException:
-        if writer:
-            writer.close()
-        raise
-    if best[1] is None:
-        if writer:
-            writer.close()
-        raise FloatingPointError("every iteration of every start gave a non-finite loss or "
-                                 "gradient (the simulation fails at the starts)")
+        _require_finite(best[1], " of every start")
     result = FitResult(params=with_values(base, best[1]), loss=best[0], history=history,
                        best_start=best[2])
     if writer:
         writer.close(result)
     return result
+
+
+@contextlib.contextmanager
+def _closed_unless_finished(writer):
+    """Close the fit's file (keeping every row written) if the fit ends by an exception."""
+    try:
+        yield
+    except BaseException:
+        if writer:
+            writer.close()
+        raise
+
+
+def _require_finite(best_x, which: str):
+    if best_x is None:
+        raise FloatingPointError(f"every iteration{which} gave a non-finite loss or gradient "
+                                 "(the simulation fails at the start)")
 
 
 #: How many times a step that lands where the loss or its gradient is not finite is halved

@@ -22,7 +22,16 @@ from jaxmpm import grazing as gz
 from jaxmpm.errors import ConfigError
 from jaxmpm.io import check_writable
 
-from .fit import _compiled, _iterate, _optimizer, _progress, _Writer, check_target
+from .fit import (
+    _closed_unless_finished,
+    _compiled,
+    _iterate,
+    _optimizer,
+    _progress,
+    _require_finite,
+    _Writer,
+    check_target,
+)
 from .losses import Weights, loss
 from .targets import Target
 
@@ -144,7 +153,7 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
                                         "learning_rate": learning_rate, "clip": clip,
                                         "steps": steps}, names, units,
                      kind="fit-properties") if out else None
-    try:
+    with _closed_unless_finished(writer):
         if writer:
             writer.start(0)
         # d loss / d v = (d loss / d u) / v
@@ -153,15 +162,7 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
                               lambda u, g: np.asarray(g) / (v0 * np.exp(np.asarray(u))), writer,
                               _progress(progress, steps, "fit properties"),
                               lambda value, x: {"loss": f"{value:.4g}"}, "fit_properties")
-    except BaseException:
-        if writer:
-            writer.close()
-        raise
-    if best[1] is None:
-        if writer:
-            writer.close()
-        raise FloatingPointError("every iteration gave a non-finite loss or gradient (the "
-                                 "simulation fails at the start)")
+        _require_finite(best[1], "")
     props = with_entries(start, idx, jnp.asarray(best[1]))
     if writer:
         writer.f.create_group("best").attrs["loss"] = best[0]

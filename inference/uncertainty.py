@@ -30,7 +30,7 @@ from jaxmpm import grazing as gz
 from jaxmpm.errors import ConfigError
 
 from .ensemble import base_params, sharded_map
-from .fit import NAMES, residual_fn, with_values
+from .fit import NAMES, check_free, residual_fn, with_values
 from .losses import Weights, outcome_residuals
 from .targets import Target
 
@@ -112,9 +112,7 @@ def laplace(target: Target, cfg: gz.GrazingConfig, x, *, base: gz.ImpactParams |
     Parameters the residuals do not determine get an infinite variance and a warning."""
     if not (np.isfinite(sigma) and sigma > 0):
         raise ConfigError(f"sigma = {sigma!r} is invalid: must be a finite number > 0")
-    free = (free,) if isinstance(free, str) else tuple(free)
-    if not free or any(n not in NAMES for n in free):
-        raise ConfigError(f"free = {free!r} is invalid: must be a non-empty subset of {NAMES}")
+    free = check_free(free)
     x = np.asarray(x, float)
     if x.shape != (3,) or not (0 < x[0] <= math.pi / 2 and x[1] > 0 and x[2] > 0):
         raise ConfigError(f"x = {x.tolist()} is invalid: must be (angle in (0, pi/2] rad, speed "
@@ -124,9 +122,6 @@ def laplace(target: Target, cfg: gz.GrazingConfig, x, *, base: gz.ImpactParams |
     y = jnp.asarray([x[0], x[1], math.log(x[2])])
     cols = [NAMES.index(n) for n in NAMES if n in free]
     J = np.asarray(jac(y))[:, cols] / sigma
-    if not np.all(np.isfinite(J)):
-        raise FloatingPointError(f"laplace: the residual Jacobian is not finite at x = "
-                                 f"{x.tolist()} (the simulation's derivative fails there)")
     cov = np.zeros((3, 3))
     cov[np.ix_(cols, cols)] = gauss_newton(J)
     var = np.diag(cov)
@@ -137,10 +132,7 @@ def laplace(target: Target, cfg: gz.GrazingConfig, x, *, base: gz.ImpactParams |
                       RuntimeWarning, stacklevel=2)
     d = np.sqrt(np.maximum(var, 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(d, d)
-    fixed = [k for k in range(3) if k not in cols]
-    corr[fixed, :] = np.nan
-    corr[:, fixed] = np.nan
+        corr = cov / np.outer(d, d)  # 0 / 0 for a fixed parameter
     corr[~np.isfinite(corr)] = np.nan
     std = np.asarray([d[0], d[1], x[2] * d[2]])
     return Laplace(x=x, covariance=cov, std=std, correlation=corr, jacobian=J, sigma=sigma,
