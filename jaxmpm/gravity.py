@@ -100,6 +100,16 @@ class Flight(NamedTuple):
     failed: Array  # the solver failed for this particle (max_steps, step size collapse)
 
 
+def unflown(r, v, t) -> Flight:
+    """The :class:`Flight` (same structure and dtypes as :func:`fly`'s) of particles that do
+    not fly: they stay at ``(r, v)`` at time ``t``, FLYING, no steps, not failed."""
+    r, v = jnp.asarray(r, jnp.float64), jnp.asarray(v, jnp.float64)
+    t = jnp.broadcast_to(jnp.asarray(t, jnp.float64), r.shape[:-1])
+    zero = jnp.zeros(r.shape[:-1], jnp.int32)
+    return Flight(r=r, v=v, t=t, fate=zero + FLYING, steps=zero,
+                  failed=jnp.zeros(r.shape[:-1], bool))
+
+
 def _vector_field(t, y, gravity):
     r, v = y
     return v, gravity.acceleration(r)
@@ -151,8 +161,9 @@ def fly(gravity: PlanetGravity, r0, v0, t0, t1, *, surface_radius: float,
         low = jnp.sum(r1 * r1) < (0.5 * (R + Resc)) ** 2
         fate = jnp.where(sol.event_mask, jnp.where(low, REIMPACTED, ESCAPED), FLYING)
         failed = ~diffrax.is_okay(sol.result)
-        return Flight(r=sol.ys[0][-1], v=sol.ys[1][-1], t=sol.ts[-1], fate=fate,
-                      steps=sol.stats["num_accepted_steps"], failed=failed)
+        return Flight(r=sol.ys[0][-1], v=sol.ys[1][-1], t=sol.ts[-1].astype(jnp.float64),
+                      fate=fate.astype(jnp.int32),
+                      steps=sol.stats["num_accepted_steps"].astype(jnp.int32), failed=failed)
 
     r0, v0 = jnp.asarray(r0, jnp.float64), jnp.asarray(v0, jnp.float64)
     f = one

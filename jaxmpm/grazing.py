@@ -43,7 +43,7 @@ from .capture import CAPTURED, CLASS_ESCAPED, CLASS_REIMPACTED, Criteria, captur
 from .constants import SI
 from .errors import ConfigError, require
 from .forces import PointMassGravity
-from .gravity import ESCAPED, REIMPACTED, PlanetGravity, fly, kdk
+from .gravity import ESCAPED, REIMPACTED, PlanetGravity, fly, kdk, unflown
 from .grid import Grid
 from .loop import repeated, trajectory
 from .materials import RANGES as ELASTIC_RANGES
@@ -712,7 +712,11 @@ def _surface(cfg, c: Coupled, n_patch: int):
     return jnp.where(jnp.isfinite(top), top, -cfg.thickness), b, alt, resting
 
 
-@functools.lru_cache(maxsize=8)
+#: Fields of :class:`GrazingConfig` that only the free flights (or the reverse mode's
+#: checkpointing) read: the control run does not depend on them.
+FLIGHT_FIELDS = ("checkpoints", "j2", "rtol", "atol", "margin_capture")
+
+
 def control_state(cfg: GrazingConfig) -> dict[str, np.ndarray]:
     """Patch positions ("x"), phases and surfaces (hard "surface" and "smooth_surface" per
     trench bin) at the end of the MPM phase *without* an impactor (a
@@ -721,9 +725,18 @@ def control_state(cfg: GrazingConfig) -> dict[str, np.ndarray]:
     the trench against the control removes that numerical settling from the excavation
     depth.
 
-    It depends on the configuration only, is computed once and cached.  It runs in a worker
-    thread because ``simulate`` may call it while being traced (JAX's trace is per thread).
+    It depends on the configuration only, is computed once and cached, and shared by
+    configurations that differ in :data:`FLIGHT_FIELDS` only (a reverse-mode fit's
+    ``checkpoints="sqrt"`` reuses the forward run's control).  It runs in a worker thread
+    because ``simulate`` may call it while being traced (JAX's trace is per thread).
     """
+    defaults = GrazingConfig.__dataclass_fields__
+    return _control_state(dataclasses.replace(cfg, **{k: defaults[k].default
+                                                      for k in FLIGHT_FIELDS}))
+
+
+@functools.lru_cache(maxsize=8)
+def _control_state(cfg: GrazingConfig) -> dict[str, np.ndarray]:
     import concurrent.futures
 
     def run():
@@ -894,11 +907,10 @@ def _free_flights(fly_one, r, v, t1, free):
     blocks = jax.tree.map(lambda a: a[order].reshape((chunks, chunk) + a.shape[1:]),
                           (r, v, t1, free))
     solve = jax.vmap(fly_one)
-    shapes = jax.eval_shape(solve, *(b[0] for b in blocks[:3]))
 
     def skip(r, v, t1):
-        out = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-        return out._replace(r=r, v=v, t=t1.astype(shapes.t.dtype))
+        # not an eval_shape of the solve: tracing a vmapped diffrax solve costs seconds
+        return unflown(r, v, t1)
 
     def solve_free(r, v, t1, fr):
         # the others were solved over 1e-9 s; keep them exactly, whatever the chunking

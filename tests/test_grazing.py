@@ -94,6 +94,19 @@ def test_same_config_same_result(outcome):
         assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_the_control_run_is_shared_by_configurations_that_differ_in_the_flights(outcome):
+    """A reverse-mode fit runs ``checkpoints="sqrt"``, other tolerances change the flights
+    only: none of them runs (and compiles) the control run again."""
+    before = gz._control_state.cache_info()
+    for field, value in (("checkpoints", "sqrt"), ("rtol", 1e-7), ("atol", 1.0), ("j2", False),
+                         ("margin_capture", 1e3)):
+        assert field in gz.FLIGHT_FIELDS
+        other = dataclasses.replace(CFG, **{field: value})
+        assert gz.control_state(other) is gz.control_state(CFG)
+    after = gz._control_state.cache_info()
+    assert after.misses == before.misses and after.hits > before.hits
+
+
 def test_captured_debris_left_the_grid_above_the_surface(outcome):
     e = outcome.ejecta
     cap = np.asarray(e.klass) == CAPTURED
