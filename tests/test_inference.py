@@ -38,6 +38,13 @@ def truth_outcome():
 
 
 @pytest.fixture(scope="module")
+def short_target():
+    """The trench of ``SHORT`` at ``TRUTH`` as a target (the gradient checks' reduced run)."""
+    out = jax.jit(lambda x: simulate(x, SHORT))(TRUTH)
+    return inf.Target(trench=inf.from_profiles(inf.profiles(out.trench, SHORT)))
+
+
+@pytest.fixture(scope="module")
 def synthetic(truth_outcome):
     prof = inf.profiles(truth_outcome.trench, CFG)
     return inf.Target(trench=inf.from_profiles(prof), name="synthetic")
@@ -149,12 +156,10 @@ def test_orbit_loss_gradients_finite_and_match_finite_differences():
 
 
 # --------------------------------------------------------------------------- gradients
-def test_forward_reverse_and_finite_differences_agree():
+def test_forward_reverse_and_finite_differences_agree(short_target):
     """d loss / d(angle, speed, mass) through simulate, float64, a reduced config: forward
     mode (jacfwd), reverse mode (grad) and central differences."""
-    cfg = SHORT
-    tgt = inf.Target(trench=inf.from_profiles(inf.profiles(
-        jax.jit(lambda x: simulate(x, cfg))(TRUTH).trench, cfg)))
+    cfg, tgt = SHORT, short_target
     x0 = TRUTH * np.array([1.15, 1.05, 1.2])
     tf = Transform(mass_scale=cfg.nominal_mass)
     u0 = jnp.asarray(tf.unbounded(x0))
@@ -231,10 +236,8 @@ def test_fit_refuses_bad_input_before_compiling(synthetic):
         inf.named("phobos-deimos", 0.5)
 
 
-def test_lbfgs_and_nonfinite_guard():
-    cfg = SHORT
-    tgt = inf.Target(trench=inf.from_profiles(inf.profiles(
-        jax.jit(lambda x: simulate(x, cfg))(TRUTH).trench, cfg)))
+def test_lbfgs_and_nonfinite_guard(short_target):
+    cfg, tgt = SHORT, short_target
     start = TRUTH * np.array([1.3, 1.0, 1.0])
     res = inf.fit(tgt, cfg, [start], steps=3, optimizer="lbfgs", free=("angle",),
                   progress=False)
