@@ -908,18 +908,16 @@ def _free_flights(fly_one, r, v, t1, free):
                           (r, v, t1, free))
     solve = jax.vmap(fly_one)
 
-    def skip(r, v, t1):
-        # not an eval_shape of the solve: tracing a vmapped diffrax solve costs seconds
-        return unflown(r, v, t1)
-
     def solve_free(r, v, t1, fr):
         # the others were solved over 1e-9 s; keep them exactly, whatever the chunking
         return jax.tree.map(lambda a, b: jnp.where(fr.reshape(fr.shape + (1,) * (a.ndim - 1)),
-                                                   a, b), solve(r, v, t1), skip(r, v, t1))
+                                                   a, b), solve(r, v, t1), unflown(r, v, t1))
 
     def one(b):
         r, v, t1, fr = b
-        return jax.lax.cond(jnp.any(fr), solve_free, lambda r, v, t1, fr: skip(r, v, t1),
+        # skipped chunks build their Flight directly (an eval_shape of the solve for its
+        # shapes would trace the vmapped diffrax solve a second time: seconds)
+        return jax.lax.cond(jnp.any(fr), solve_free, lambda r, v, t1, fr: unflown(r, v, t1),
                             r, v, t1, fr)
 
     out = jax.lax.map(one, blocks)
