@@ -30,6 +30,9 @@ Valles + Phobos/Deimos loss:
   checkpointing.
 * gradient norm against the simulated horizon (MPM duration) at a coarse spacing, to show
   where gradients stop being informative.
+* compile: Python trace, lowering and XLA compilation of the loss and of both gradients
+  (``--compile-spacing``, ``--compile-duration``), twice each in one process: the second
+  round reuses the diffrax solves' traces (they are jitted on their own).
 
 Writes a JSON line per measurement to stdout and, with ``--out``, to a file.
 """
@@ -208,6 +211,43 @@ def steps(spacing: float, k: int = 20, into: int = 300) -> list[dict]:
             for (name, _), (t, med) in zip(cases, timed)]
 
 
+def compile_times(spacing: float, duration: float) -> list[dict]:
+    """Trace, lowering and XLA compilation of the loss, its forward-mode and its reverse-mode
+    gradient, twice each with new function objects in one process: the second round is what
+    every later compilation of ``simulate`` in a process pays (a fit's gradient after its
+    loss, the Laplace Jacobian, the next test).  Runs are not timed."""
+    import jax
+
+    import inference as inf
+    import jaxmpm.scenarios as S
+    from inference.fit import Transform, objective
+
+    setup = S.get("grazing-mars").build(spacing=spacing, mpm_duration=duration)
+    cfg = setup.cfg
+    target = inf.named("valles+phobos-deimos")
+    tf = Transform(mass_scale=cfg.nominal_mass)
+    u = jax.numpy.asarray(tf.unbounded(inf.as_vector(setup.params)))
+    rows = []
+    for rnd in (1, 2):
+        for name, mode, c in (("loss", None, None), ("forward mode", "forward", None),
+                              ("reverse mode", "reverse", "sqrt")):
+            cfg_c = cfg if c is None else dataclasses.replace(cfg, checkpoints=c)
+            f = objective(target, cfg_c, setup.params, tf, **({} if mode is None else
+                                                               {"mode": mode}))
+            f = jax.jit(f if mode is None else jax.value_and_grad(f))
+            t0 = time.perf_counter()
+            traced = f.trace(u)
+            t1 = time.perf_counter()
+            lowered = traced.lower()
+            t2 = time.perf_counter()
+            lowered.compile()
+            t3 = time.perf_counter()
+            rows.append({"what": f"compile: {name}", "round": rnd, "spacing_m": spacing,
+                         "mpm_duration_s": duration, "trace_s": round(t1 - t0, 2),
+                         "lower_s": round(t2 - t1, 2), "compile_s": round(t3 - t2, 2)})
+    return rows
+
+
 def horizon(spacing: float, durations) -> list[dict]:
     import jax
     import numpy as np
@@ -265,7 +305,9 @@ def main():
     ap.add_argument("--horizon-spacing", type=float, default=60e3)
     ap.add_argument("--durations", type=float, nargs="*", default=[50.0, 150.0, 300.0, 600.0])
     ap.add_argument("--only", choices=("derivatives", "properties", "step", "ensemble",
-                                       "horizon"))
+                                       "horizon", "compile"))
+    ap.add_argument("--compile-spacing", type=float, default=60e3)
+    ap.add_argument("--compile-duration", type=float, default=15.0)
     ap.add_argument("--child-ensemble", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--chunk", default="1", help=argparse.SUPPRESS)
     ap.add_argument("--out")
@@ -305,6 +347,9 @@ def main():
             emit(json.loads(p.stdout.strip().splitlines()[-1]))
     if args.only in (None, "horizon"):
         for r in horizon(args.horizon_spacing, args.durations):
+            emit(r)
+    if args.only in (None, "compile"):
+        for r in compile_times(args.compile_spacing, args.compile_duration):
             emit(r)
 
 

@@ -25,6 +25,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
@@ -97,21 +98,35 @@ class Approach(NamedTuple):
     entry_v: Array
 
 
-def _kepler(t, y, mu):
+def _kepler(t, y, args):
     r, v = y
+    mu = args[0]
     return v, -mu * r / jnp.sum(r * r) ** 1.5
+
+
+def _at_sphere(t, y, args, **kw):
+    """Zero where the impactor's centre crosses ``|r - centre| = radius``: the start
+    distance, the collision zone's boundary, or first contact."""
+    _, centre, radius = args
+    return jnp.sqrt(jnp.sum((y[0] - centre) ** 2)) - radius
 
 
 _SOLVER = diffrax.Dopri8()
 # robust at grazing crossings
 _ROOT = optx.Bisection(rtol=1e-12, atol=1e-7, expand_if_necessary=True)
+_CENTRE = np.zeros(3)
 
 
-def _solve(y0, t0, t1, mu, cond, rtol, adjoint=None):
+@eqx.filter_jit
+def _solve(y0, t0, t1, mu, centre, radius, rtol, adjoint=None):
+    """The two-body orbit from ``y0`` at ``t0`` towards ``t1`` until it crosses the sphere
+    ``|r - centre| = radius``.  Jitted on its own so that its trace (the diffrax solve) is
+    cached: every ``simulate`` traced in one process traces it once per signature."""
     return diffrax.diffeqsolve(
-        diffrax.ODETerm(_kepler), _SOLVER, t0, t1, (t1 - t0) / 1000, y0, args=mu,
+        diffrax.ODETerm(_kepler), _SOLVER, t0, t1, (t1 - t0) / 1000, y0,
+        args=(mu, centre, radius),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol * 1e-3),
-        event=diffrax.Event(cond, root_finder=_ROOT), saveat=diffrax.SaveAt(t1=True),
+        event=diffrax.Event(_at_sphere, root_finder=_ROOT), saveat=diffrax.SaveAt(t1=True),
         max_steps=100_000, adjoint=adjoint or diffrax.RecursiveCheckpointAdjoint())
 
 
@@ -132,17 +147,11 @@ def approach(imp: Impactor, *, start_distance: float, zone_radius: float,
     site = planet_radius * r_c / jnp.linalg.norm(r_c)
     r_i = impactor_radius(imp.mass, imp.density)
 
-    def at_start(t, y, args, **kw):
-        return jnp.sqrt(jnp.sum(y[0] ** 2)) - start_distance
-
-    back = _solve((r_c, v_c), 0.0, -max_time, mu, at_start, rtol, adjoint)
+    back = _solve((r_c, v_c), 0.0, -max_time, mu, _CENTRE, start_distance, rtol, adjoint)
     t_s = back.ts[-1]
     y_s = (back.ys[0][-1], back.ys[1][-1])
 
-    def at_zone(t, y, args, **kw):
-        return jnp.sqrt(jnp.sum((y[0] - site) ** 2)) - (zone_radius + r_i)
-
-    fwd = _solve(y_s, t_s, 0.0, mu, at_zone, rtol, adjoint)
+    fwd = _solve(y_s, t_s, 0.0, mu, site, zone_radius + r_i, rtol, adjoint)
     r_s, v_s = eqx.error_if(y_s, ~back.event_mask,
                             "jaxmpm: the orbit never reaches start_distance before max_time "
                             "(a bound orbit whose apoapsis is below it?)")
@@ -172,9 +181,6 @@ def contact_from_start(imp: Impactor, start: Approach, planet_radius: float = SI
     mu = SI["G"] * (planet_mass + imp.mass)
     r_i = impactor_radius(imp.mass, imp.density)
 
-    def at_contact(t, y, args, **kw):
-        return jnp.sqrt(jnp.sum(y[0] ** 2)) - (planet_radius + r_i)
-
-    sol = _solve((start.start_r, start.start_v), start.start_time, 30 * 86400.0, mu, at_contact,
-                 rtol)
+    sol = _solve((start.start_r, start.start_v), start.start_time, 30 * 86400.0, mu, _CENTRE,
+                 planet_radius + r_i, rtol)
     return sol.ts[-1], sol.ys[0][-1], sol.ys[1][-1]

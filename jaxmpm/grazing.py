@@ -890,9 +890,9 @@ def flight_chunk() -> int:
     return 256 if jax.default_backend() == "cpu" else 4096
 
 
-def _free_flights(fly_one, r, v, t1, free):
-    """``vmap(fly_one)(r, v, t1)`` for the ``free`` particles; the others keep ``(r, v)``
-    at ``t1`` (fate FLYING, no steps, not failed).
+def _free_flights(fly_chunk, r, v, t1, free):
+    """``fly_chunk(r, v, t1)`` (the flights of a chunk of particles) for the ``free``
+    particles; the others keep ``(r, v)`` at ``t1`` (fate FLYING, no steps, not failed).
 
     A vmapped adaptive solve costs its longest member's steps for every member, and at the
     end of the impact most particles are still on the grid (89 of 12,189 free at seed
@@ -906,12 +906,11 @@ def _free_flights(fly_one, r, v, t1, free):
     order = jnp.concatenate([order, jnp.broadcast_to(order[-1:], (chunks * chunk - n,))])
     blocks = jax.tree.map(lambda a: a[order].reshape((chunks, chunk) + a.shape[1:]),
                           (r, v, t1, free))
-    solve = jax.vmap(fly_one)
 
     def solve_free(r, v, t1, fr):
         # the others were solved over 1e-9 s; keep them exactly, whatever the chunking
         return jax.tree.map(lambda a, b: jnp.where(fr.reshape(fr.shape + (1,) * (a.ndim - 1)),
-                                                   a, b), solve(r, v, t1), unflown(r, v, t1))
+                                                   a, b), fly_chunk(r, v, t1), unflown(r, v, t1))
 
     def one(b):
         r, v, t1, fr = b
@@ -923,6 +922,19 @@ def _free_flights(fly_one, r, v, t1, free):
     out = jax.lax.map(one, blocks)
     back = jnp.zeros(n, order.dtype).at[order[:n]].set(jnp.arange(n, dtype=order.dtype))
     return jax.tree.map(lambda a: a.reshape((chunks * chunk,) + a.shape[2:])[back], out)
+
+
+@eqx.filter_jit
+def _fly_chunk(gravity, r, v, t0, t1, rtol, atol, adjoint):
+    """One chunk of :func:`_free_flights`: the vmapped :func:`~jaxmpm.gravity.fly`.
+
+    Jitted on its own so that its trace (the diffrax solve, seconds) is cached by the
+    chunk's shapes and the static settings: every ``simulate`` traced in one process (a
+    fit's loss and its gradient, an ensemble, the tests' runs) traces it once, and JAX
+    caches its derivatives' traces too.  XLA inlines it into the caller's program."""
+    return jax.vmap(lambda r, v, t1: fly(gravity, r, v, t0, t1, surface_radius=SI["mars_radius"],
+                                         escape_radius=0.49 * SI["mars_hill_radius"], rtol=rtol,
+                                         atol=atol, throw=False, adjoint=adjoint))(r, v, t1)
 
 
 def ejecta(cfg: GrazingConfig, start: Start, c: Coupled, gravity: PlanetGravity,
@@ -940,10 +952,8 @@ def ejecta(cfg: GrazingConfig, start: Start, c: Coupled, gravity: PlanetGravity,
     t0 = c.state.time.astype(jnp.float64)
     t1 = jnp.where(free, cfg.t_end, t0 + 1e-9)  # the others' flights are not kept
     crit = Criteria(margin=cfg.margin_capture)
-    f = _free_flights(lambda r, v, t1: fly(gravity, r, v, t0, t1, surface_radius=R,
-                                           escape_radius=0.49 * SI["mars_hill_radius"],
-                                           rtol=cfg.rtol, atol=cfg.atol, throw=False,
-                                           adjoint=adjoint), r_pc, v_pc, t1, free)
+    f = _free_flights(lambda r, v, t1: _fly_chunk(gravity, r, v, t0, t1, cfg.rtol, cfg.atol,
+                                                  adjoint), r_pc, v_pc, t1, free)
     cls = classify(f.r, f.v, f.fate, SI["mars_gm"], crit)
     cls = jnp.where(free, cls, jnp.where(phase == LANDED, CLASS_REIMPACTED, -1))
     w = jnp.where(free & (f.fate != REIMPACTED) & (f.fate != ESCAPED),

@@ -107,6 +107,25 @@ def test_the_control_run_is_shared_by_configurations_that_differ_in_the_flights(
     assert after.misses == before.misses and after.hits > before.hits
 
 
+def test_a_second_simulate_in_the_process_reuses_the_diffrax_traces(monkeypatch):
+    """The approach's and the free flights' solves are jitted on their own: a second
+    ``simulate`` traced in the same process (a fit's gradient after its loss, the next
+    test) reuses their traces (seconds each) instead of tracing diffrax again."""
+    import diffrax
+
+    calls = []
+    solve = diffrax.diffeqsolve
+    monkeypatch.setattr(diffrax, "diffeqsolve", lambda *a, **k: calls.append(1) or solve(*a, **k))
+    jax.jit(lambda p: gz.simulate(p, CFG).trench.depth).trace(CFG.nominal())
+    first = len(calls)  # 0 if an earlier test traced the same solves
+    jax.jit(lambda p: gz.simulate(p, CFG).ejecta.captured_mass).trace(CFG.nominal())
+    assert len(calls) == first
+    # and they are the solves simulate uses: a different tolerance traces the flights anew
+    jax.jit(lambda p: gz.simulate(p, dataclasses.replace(CFG, rtol=3e-9)).ejecta.t).trace(
+        CFG.nominal())
+    assert len(calls) == first + 1
+
+
 def test_captured_debris_left_the_grid_above_the_surface(outcome):
     e = outcome.ejecta
     cap = np.asarray(e.klass) == CAPTURED
