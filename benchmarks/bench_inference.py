@@ -229,12 +229,11 @@ def compile_times(spacing: float, duration: float) -> list[dict]:
     u = jax.numpy.asarray(tf.unbounded(inf.as_vector(setup.params)))
     rows = []
     for rnd in (1, 2):
-        for name, mode, c in (("loss", None, None), ("forward mode", "forward", None),
-                              ("reverse mode", "reverse", "sqrt")):
-            cfg_c = cfg if c is None else dataclasses.replace(cfg, checkpoints=c)
-            f = objective(target, cfg_c, setup.params, tf, **({} if mode is None else
-                                                               {"mode": mode}))
-            f = jax.jit(f if mode is None else jax.value_and_grad(f))
+        for name, mode, grad in (("loss", "forward", False), ("forward mode", "forward", True),
+                                 ("reverse mode", "reverse", True)):
+            c = dataclasses.replace(cfg, checkpoints="sqrt") if mode == "reverse" else cfg
+            f = objective(target, c, setup.params, tf, mode=mode)
+            f = jax.jit(jax.value_and_grad(f) if grad else f)
             t0 = time.perf_counter()
             traced = f.trace(u)
             t1 = time.perf_counter()
