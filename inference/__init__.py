@@ -1,8 +1,9 @@
 """Inference on top of jaxmpm: targets, differentiable losses, optax fitting with
 uncertainty, and sharded ensembles.
 
-Uses jaxmpm's public API (``simulate``, ``GrazingConfig``, ``orbits``) and the grazing
-module's trench bins.  See the README, "Inference".
+Built on jaxmpm's public API (``simulate``, ``GrazingConfig``, ``orbits``) and on the
+grazing module's trench bins, patch and property tables (``patch``, ``material_names``,
+``Properties``, ``check_properties``).  See the README, "Inference".
 """
 
 from .ensemble import ensemble, grid, isotropic_angles, random, sharded_map, summary

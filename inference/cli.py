@@ -94,7 +94,7 @@ def cmd_fit(args) -> int:
     from jaxmpm.cli import guarded
     from jaxmpm.io import check_writable
 
-    from .fit import MODES, NAMES, OPTIMIZERS, fit, perturbed_starts
+    from .fit import MODES, NAMES, OPTIMIZERS, UNITS, fit, perturbed_starts
 
     scenario = scenarios.get("grazing-mars")
     config = _config(args, scenario)
@@ -123,7 +123,7 @@ def cmd_fit(args) -> int:
 
     def job():
         res = fit(target, setup.cfg, starts, base=p, steps=args.steps,
-                  optimizer=args.optimizer, learning_rate=lr, mode=args.mode, free=free,
+                  optimizer=args.optimizer, learning_rate=args.lr, mode=args.mode, free=free,
                   out=args.out, progress=not args.quiet)
         with h5py.File(args.out, "a") as f:
             f.attrs["target_scale"] = args.target_scale
@@ -139,8 +139,8 @@ def cmd_fit(args) -> int:
                 g.attrs["sigma"] = lap.sigma
                 g.attrs["coordinates"] = "angle [rad], speed [m/s], ln mass"
                 g.attrs["free"] = list(lap.free)
-                for k in ("x", "covariance", "std", "correlation", "jacobian"):
-                    g.create_dataset(k, data=getattr(lap, k))
+                for k, units in lap.UNITS.items():
+                    g.create_dataset(k, data=getattr(lap, k)).attrs["units"] = units
             print(lap.table())
         if args.slice:
             from .uncertainty import landscape, slice_axes
@@ -150,10 +150,10 @@ def cmd_fit(args) -> int:
             with h5py.File(args.out, "a") as f:
                 g = f.create_group("slice")
                 g.attrs["axes"] = [NAMES[k] for k in sl.axes]
-                g.create_dataset("values0", data=sl.values[0])
-                g.create_dataset("values1", data=sl.values[1])
-                g.create_dataset("loss", data=sl.loss)
-                g.create_dataset("x", data=sl.x)
+                for k, data, units in (("values0", sl.values[0], UNITS[sl.axes[0]]),
+                                       ("values1", sl.values[1], UNITS[sl.axes[1]]),
+                                       ("loss", sl.loss, "1"), ("x", sl.x, ", ".join(UNITS))):
+                    g.create_dataset(k, data=data).attrs["units"] = units
         print(f"wrote {args.out}")
         return 0
 
@@ -190,6 +190,8 @@ def cmd_fit_properties(args) -> int:
     def job():
         res = fit_properties(target, setup.cfg, setup.params, free, steps=args.steps,
                              learning_rate=args.lr, out=args.out, progress=not args.quiet)
+        with h5py.File(args.out, "a") as f:
+            f.attrs["target_scale"] = args.target_scale
         print(f"best: loss {res.loss:.4g}; " + ", ".join(
             f"{n} {v:.6g} {FIELDS[n.split(':')[0]][1]}" for n, v in zip(res.names, res.values)))
         print(f"wrote {args.out}")

@@ -9,7 +9,7 @@ solves steps until its slowest member is done; on accelerators the whole share v
 To use several CPU cores as devices, set
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (or ``jax_num_cpu_devices``) before
 JAX starts: two simulations then overlap their serial parts (8 members on 2 cores:
-5.2-6.0x one run, against 8x on one device; ``benchmarks/RESULTS.md``).  Multi-host:
+5.2-5.9x one run, against 8x on one device; ``benchmarks/RESULTS.md``).  Multi-host:
 ``python -m inference.multihost`` (``jax.distributed``).
 
 Samplers: :func:`grid` (a Cartesian product), :func:`random` (uniform speed, log-uniform
@@ -111,7 +111,7 @@ def sharded_map(fn, xs: np.ndarray, devices=None, chunk: int | str | None = "aut
     after another: ``jax.lax.map(batch_size=chunk)``); None vmaps a device's whole share.
     "auto": 1 on CPUs, where one simulation already keeps the cores busy and a vmapped
     batch of adaptive solves steps until its slowest member is done (8 members on 2 cores:
-    vmapped 8-9.2x one run, one after another 7.5-8.5x; over 2 host devices 5.2-6.0x,
+    vmapped 8-9.2x one run, one after another 7.5-8.5x; over 2 host devices 5.2-5.9x,
     measured), the whole share on accelerators.
     """
     devices = list(devices or jax.local_devices())

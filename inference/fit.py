@@ -154,7 +154,9 @@ class FitResult(NamedTuple):
     best_start: int
 
 
-def _optimizer(name, learning_rate, clip, steps):
+def _optimizer(name, learning_rate=None, clip=None, steps=1):
+    """Adam (cosine-decayed ``learning_rate``, global-norm ``clip``, non-finite updates
+    skipped) or L-BFGS with a backtracking line search (which takes neither)."""
     if name == "adam":
         # cosine decay to 5%: the loss is piecewise smooth (particles change trench bins),
         # and a constant step keeps Adam circling the minimum
@@ -190,7 +192,7 @@ class _Writer:
             g.attrs["mass"] = target.orbits.mass
             g.create_dataset("names", data=[m.name for m in target.orbits.moons])
             g.create_dataset("a", data=[m.a for m in target.orbits.moons]).attrs["units"] = "m"
-            g.create_dataset("e", data=[m.e for m in target.orbits.moons])
+            g.create_dataset("e", data=[m.e for m in target.orbits.moons]).attrs["units"] = "1"
             g.create_dataset("i", data=[m.i for m in target.orbits.moons]).attrs["units"] = "rad"
 
     def start(self, k):
@@ -214,7 +216,7 @@ class _Writer:
             g = self.f.create_group("best")
             g.attrs["start"] = result.best_start
             g.attrs["loss"] = result.loss
-            g.create_dataset("x", data=as_vector(result.params))
+            g.create_dataset("x", data=as_vector(result.params)).attrs["units"] = self.units
         for k, v in (extra or {}).items():
             self.f[k] = v
         self.f.close()
@@ -252,8 +254,9 @@ def check_free(free) -> tuple[str, ...]:
 
 def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0,
                      free=NAMES) -> list[np.ndarray]:
-    """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (relative ``spread`` on the
-    speed above escape and the log mass, and on the angle), clipped to the bounds; only the
+    """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (normal, relative ``spread``
+    on the angle and on the speed above escape, ``3 * spread`` on the log mass), the angle
+    clipped to its bounds; only the
     parameters in ``free`` are perturbed (the others are held fixed by the fit)."""
     free = check_free(free)
     rng = np.random.default_rng(seed)
@@ -273,8 +276,8 @@ def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0,
 
 
 def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams | None = None,
-        steps: int = 30, optimizer: str = "adam", learning_rate: float = 0.1,
-        clip: float = 1.0, mode: str = "forward", weights: Weights = Weights(),
+        steps: int = 30, optimizer: str = "adam", learning_rate: float | None = None,
+        clip: float | None = None, mode: str = "forward", weights: Weights = Weights(),
         tol: float = 0.0, free=NAMES, out: str | None = None,
         progress: bool = True) -> FitResult:
     """Fit angle, speed and mass to ``target``.
@@ -284,9 +287,11 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
             3-vectors or ImpactParams (see :func:`perturbed_starts`).
         base: the other impact parameters (density, azimuth); default the config's nominal.
         steps: iterations per start; ``tol`` stops a start early when the loss falls below.
-        optimizer: "adam" (``learning_rate`` in the unbounded coordinates, global-norm
-            ``clip``) or "lbfgs".
-        mode: "forward" (jacfwd) or "reverse" (grad with the config's checkpointing).
+        optimizer: "adam" (``learning_rate`` in the unbounded coordinates, default 0.1,
+            and global-norm ``clip``, default 1) or "lbfgs" (its line search sets the
+            step: ``learning_rate`` and ``clip`` must be left out).
+        mode: "forward" (jacfwd) or "reverse" (grad with the config's checkpointing, or
+            the "sqrt" two-level scheme where the config has none: bounded memory).
         free: the parameters fitted (a subset of ``("angle", "speed", "mass")``); the
             others keep each start's values.
         out: HDF5 path written as the fit goes (see the README, "Fit files").
@@ -295,10 +300,14 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
         raise ConfigError(f"optimizer = {optimizer!r} is invalid: must be one of {OPTIMIZERS}")
     if not (isinstance(steps, int) and steps >= 1):
         raise ConfigError(f"steps = {steps!r} is invalid: must be an integer >= 1")
-    if not learning_rate > 0:
-        raise ConfigError(f"learning_rate = {learning_rate!r} is invalid: must be > 0")
-    if not clip > 0:
-        raise ConfigError(f"clip = {clip!r} is invalid: must be > 0")
+    for name, v, default in (("learning_rate", learning_rate, 0.1), ("clip", clip, 1.0)):
+        if optimizer == "lbfgs" and v is not None:
+            raise ConfigError(f"{name} = {v!r} is invalid with optimizer = 'lbfgs': must be "
+                              "left out (None); the line search sets the step")
+        if v is not None and not (v > 0 and math.isfinite(v)):
+            raise ConfigError(f"{name} = {v!r} is invalid: must be a finite number > 0")
+    adam = {"learning_rate": 0.1 if learning_rate is None else learning_rate,
+            "clip": 1.0 if clip is None else clip} if optimizer == "adam" else {}
     check_target(target, cfg)
     if out:
         from jaxmpm.io import check_writable
@@ -319,12 +328,10 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
     tf = Transform(mass_scale=float(cfg.nominal_mass))
     us = [tf.unbounded(s) for s in starts]  # checks the bounds before compiling
     f = objective(target, cfg, base, tf, weights, mode, mask)
-    vg, update = _compiled(f, opt := _optimizer(optimizer, learning_rate, clip, steps),
-                           optimizer)
+    vg, update = _compiled(f, opt := _optimizer(optimizer, steps=steps, **adam), optimizer)
     phys_jac = jax.jit(jax.jacfwd(tf.physical))
 
-    writer = _Writer(out, target, cfg, {"optimizer": optimizer, "mode": mode,
-                                        "learning_rate": learning_rate, "clip": clip,
+    writer = _Writer(out, target, cfg, {"optimizer": optimizer, "mode": mode, **adam,
                                         "steps": steps, "free": list(free)}) if out else None
     history, best = [], (np.inf, None, -1)
 

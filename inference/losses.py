@@ -30,7 +30,7 @@ square); one more term compares the soft captured mass ``sum w m`` with the targ
 as a logarithm (as above).  With nothing captured only the mass term remains (its gradient
 is then zero: nothing to pull on).
 
-Combined (:func:`residuals`, :func:`loss`): ``sqrt(weights.trench) r_trench`` and
+Combined (:func:`outcome_residuals`, :func:`loss`): ``sqrt(weights.trench) r_trench`` and
 ``sqrt(weights.orbit) r_orbit`` concatenated.  Default weights 1 and 1: each part is
 dimensionless and O(1) for an O(1) relative mismatch (but with nothing captured the
 captured-mass term is ``log(1e-3)^2 = 47.7``, which dominates the sum).

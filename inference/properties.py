@@ -151,7 +151,7 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
     vg, update = _compiled(value, opt, "adam")
     writer = _Writer(out, target, cfg, {"optimizer": "adam", "mode": "reverse",
                                         "learning_rate": learning_rate, "clip": clip,
-                                        "steps": steps}, names, units,
+                                        "steps": steps, "free": list(names)}, names, units,
                      kind="fit-properties") if out else None
     with _closed_unless_finished(writer):
         if writer:
@@ -167,6 +167,7 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
     if writer:
         writer.f.create_group("best").attrs["loss"] = best[0]
         writer.f["best/x"] = best[1]
+        writer.f["best/x"].attrs["units"] = writer.units
         writer.close()
     return PropertyFit(properties=props, loss=best[0], names=names,
                        values=np.asarray(best[1]), history=rows)

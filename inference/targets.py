@@ -7,7 +7,8 @@ in ``inference/data/valles_marineris.json``: about 4000 km long from Noctis Laby
 central depression (Melas / Candor / Ophir) about 600 km; typically 5-7 km deep, deepest
 about 11 km near 60 deg W (the middle).  Profiles are piecewise linear between knots at
 fractions of the length, west to east (the default track, azimuth 105 deg, runs west to
-east), and zero outside.
+east): 100 km wide and 2 km deep at the ends (within the published 100-200 km of the single
+troughs), falling linearly to zero just beyond them (:meth:`TrenchTarget.at`).
 
 Phobos and Deimos: present-day (a, e, i) and masses from jaxmpm.constants (REFERENCE.md).
 Fresh debris has e of 0.6-0.9; ``OrbitTarget`` can be matched in the equivalent circular
@@ -67,8 +68,9 @@ class TrenchTarget(NamedTuple):
 
     def at(self, s):
         """Width and depth at positions ``s`` [m] along the track (jnp), continuous: the
-        profiles fall linearly to zero over one knot spacing beyond each end (a target's
-        loss must not jump as the alignment moves a bin across an end)."""
+        profiles fall linearly to zero beyond each end, over one bin for a target made from
+        simulated profiles (``bin > 0``) and over 2% of the length for a parametric one (a
+        target's loss must not jump as the alignment moves a bin across an end)."""
         s = jnp.asarray(s)
         k = np.asarray(self.s, np.float64)
         pad = self.bin or 0.02 * self.length

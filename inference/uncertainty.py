@@ -62,6 +62,11 @@ class Laplace(NamedTuple):
     sigma: float
     free: tuple = NAMES  # the parameters the covariance is over (the others held fixed)
 
+    #: the ``units`` attribute of each array in a fit file's ``/laplace`` group
+    UNITS = {"x": "rad, m/s, kg", "covariance": "products of (rad, m/s, 1 (ln mass))",
+             "std": "rad, m/s, kg", "correlation": "1",
+             "jacobian": "1 per (rad, m/s, 1 (ln mass)) of the free parameters"}
+
     def table(self) -> str:
         a, v, m = self.x
         sa, sv, sm = self.std

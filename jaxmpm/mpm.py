@@ -356,7 +356,8 @@ def total_mass(state: State) -> Array:
 
 
 def diagnostics(model: MPM, state: State) -> dict[str, Array]:
-    """Scalars recorded every step: time, energies, momentum, mass."""
+    """What is recorded every step: time [s], kinetic and strain energy [J], total mass [kg]
+    (scalars) and momentum [kg m/s] (a ``(dim,)`` vector)."""
     return {
         "time": state.time,
         "kinetic_energy": kinetic_energy(state),

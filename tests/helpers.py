@@ -94,3 +94,15 @@ def small_grid(dim: int, cells: int = 5, dx: float = 0.25, origin: float = -0.5)
 def elastic(E: float = 1.0e4, nu: float = 0.3, rho: float = 1000.0, dtype=jnp.float64):
     return jaxmpm.LinearElastic(E, nu, rho, dtype=dtype)
 
+
+
+def datasets_without_units(path) -> list[str]:
+    """The numeric datasets of the HDF5 file ``path`` that have no ``units`` attribute."""
+    import h5py
+
+    missing = []
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda name, obj: missing.append(name)
+                     if isinstance(obj, h5py.Dataset) and obj.dtype.kind in "biuf"
+                     and "units" not in obj.attrs else None)
+    return missing

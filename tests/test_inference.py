@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import datasets_without_units
 from test_grazing import CFG
 
 import inference as inf
@@ -218,6 +219,8 @@ def test_fit_recovers_synthetic_parameters(synthetic, tmp_path):
 def test_fit_refuses_bad_input_before_compiling(synthetic):
     for kw, match in ((dict(optimizer="sgd"), "optimizer = 'sgd'"), (dict(steps=0), "steps = 0"),
                       (dict(learning_rate=-1.0), "learning_rate = -1.0"),
+                      (dict(clip=float("nan")), "clip = nan"),
+                      (dict(optimizer="lbfgs", learning_rate=0.1), "left out"),
                       (dict(free=("depth",)), "free = "), (dict(mode="central"), "mode = ")):
         with pytest.raises(ConfigError, match=match):
             inf.fit(synthetic, CFG, [TRUTH], progress=False, **kw)
@@ -486,7 +489,8 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
     run, fit = str(tmp_path / "run.h5"), str(tmp_path / "fit.h5")
     assert main(["run", "grazing-mars", "--out", run, "--quiet", *sets]) == 0
     # the run's configuration is the fit's (from its file): only the start is set
-    assert main(["fit", run, "--out", fit, "--steps", "3", "--quiet", "--set", "angle=13"]) == 0
+    assert main(["fit", run, "--out", fit, "--steps", "3", "--quiet", "--set", "angle=13",
+                 "--slice", "3"]) == 0
     capsys.readouterr()
     assert main(["info", fit]) == 0
     text = capsys.readouterr().out
@@ -498,6 +502,9 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
         assert loss.shape == (3,) and loss[-1] < loss[0]
         assert f["laplace/covariance"].shape == (3, 3)
         assert list(f.attrs["free"]) == ["angle", "speed", "mass"]
+        assert f.attrs["learning_rate"] == 0.1 and f["slice/loss"].shape == (3, 3)
+        assert f["best/x"].attrs["units"] == "rad, m/s, kg"
+    assert datasets_without_units(fit) == []
     # the material side: the topsoil's thickness fitted to the same trench from 13 deg
     props = str(tmp_path / "props.h5")
     assert main(["fit-properties", run, "--free", "layers:topsoil", "--out", props, "--steps",
@@ -506,8 +513,10 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
     with h5py.File(props) as f:
         assert f.attrs["kind"] == "fit-properties"
         assert list(f.attrs["parameter_names"]) == ["layers:topsoil"]
+        assert list(f.attrs["free"]) == ["layers:topsoil"] and f.attrs["target_scale"] == 1.0
         loss, grad = f["starts/0/loss"][...], f["starts/0/grad"][...]
         assert loss.shape == (2,) and loss[1] < loss[0] and np.all(np.isfinite(grad))
+    assert datasets_without_units(props) == []
     for argv, match in ((["fit", "mars", "--out", fit], "TARGET = 'mars'"),
                         (["fit-properties", run, "--out", props, "--free", "layers"], "--free"),
                         (["fit-properties", run, "--out", props, "--free", "layers:mantle"],
