@@ -123,7 +123,8 @@ class GrazingConfig:
     rtol: float = 1e-9  # free-flight tolerances
     atol: float = 1e-3
     margin_capture: float = 0.0  # periapsis margin above the surface for capture [m]
-    trench_threshold: float = 0.0  # depth counted as trench [m]; 0: half the top layer
+    trench_threshold: float = 0.0  # depth counted as trench [m]; 0: half the top layer's
+    # particle-row spacing (from cfg.layers, also when properties= moves the layers)
     dtype: str = "float32"
     strength: str = "drucker-prager"  # or "elastic" (linear elasticity only, as the seed)
     checkpoints: object = None  # reverse-mode checkpointing of the MPM loop (see loop.py)
