@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .constants import SI  # noqa: E402
 from .io import read  # noqa: E402
 
 
@@ -221,14 +222,17 @@ def grazing_configuration_figure(f, path, k: int = 4):
     x0 = f["particles/x0"][:]
     lo, hi = x0.min(0) / 1e3, x0.max(0) / 1e3
     ztop = float(f["grid"].attrs["origin"][2] + f["grid"].attrs["dx"] * f["grid"].attrs["cells"][2])
+    centre = np.array([0.0, 0.0, -SI["mars_radius"] / 1e3])  # the planet's, site frame [km]
     for col, i in enumerate(frames):
         x = s["x"][i] / 1e3
-        ph = s["phase"][i]
+        # drawn from the planet's centre outwards, so that the top view shows the surface
+        order = np.argsort(np.linalg.norm(x - centre, axis=1))
+        x, m, ph = x[order], mat[order], s["phase"][i][order]
         for row, (a, b, lab) in enumerate(((0, 2, "altitude z [km]"), (0, 1, "across y [km]"))):
             ax = axes[row, col]
-            ax.scatter(x[:, a], x[:, b], c=[cmap(m) for m in mat], s=1.5)
-            ax.scatter(x[ph == 1, a], x[ph == 1, b], s=6, facecolors="none", edgecolors="k",
-                       lw=0.4)
+            ax.scatter(x[:, a], x[:, b], c=[cmap(k) for k in m], s=1.5)
+            ax.scatter(x[ph == 1, a], x[ph == 1, b], s=16, facecolors="none", edgecolors="k",
+                       lw=0.7)
             ax.set_xlim(lo[0] - 200, hi[0] + 200)
             if row == 0:
                 ax.set_ylim(lo[2] - 100, ztop / 1e3)
@@ -236,7 +240,7 @@ def grazing_configuration_figure(f, path, k: int = 4):
             else:
                 ax.set_ylim(lo[1] - 100, hi[1] + 100)
                 ax.set_aspect("equal")
-            ax.set_xlabel("along track x [km]")
+            ax.set_xlabel("along track x [km] (site frame)")
             ax.set_ylabel(lab)
     handles = [plt.Line2D([], [], marker="o", ls="", color=cmap(k), label=n)
                for k, n in enumerate(names)]
@@ -262,7 +266,7 @@ def trench_figure(f, path):
     ax.set_title(f"{f.attrs['scenario']}: trench, length {float(t['length'][()]) / 1e3:.0f} km, "
                  f"max depth {float(t['max_depth'][()]) / 1e3:.1f} km")
     ax2.step(s, t["width"][:] / 1e3, where="mid")
-    ax2.set_xlabel("along track [km] (contact point at 0)")
+    ax2.set_xlabel("arc length along the track s [km] (contact point at 0)")
     ax2.set_ylabel("width [km]")
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -276,27 +280,36 @@ def ejecta_budget_figure(f, path):
     mass = f["particles/mass"][:]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
     t = b["time"][:]
-    for key, lab in (("mass_free", "free flight"), ("mass_landed", "landed")):
+    lin = max(1.0, float(mass.min()))  # symlog: linear below one particle's mass
+    # the net loss underneath, wide and pale: free flight + landed equals it (mass closes)
+    ax.plot(t, b["mass_on_grid"][0] - b["mass_on_grid"][:], color="0.75", lw=5,
+            label="left the grid (net)")
+    for key, lab in (("mass_free", "in free flight"), ("mass_landed", "landed")):
         ax.plot(t, b[key][:], label=lab)
-    ax.plot(t, b["mass_on_grid"][0] - b["mass_on_grid"][:], "k--", label="left the grid (net)")
-    ax.set_yscale("symlog", linthresh=max(1.0, float(mass.min())))
+    ax.set_yscale("symlog", linthresh=lin)
+    ax.set_ylim(bottom=0.0)
     ax.set_xlabel("time from first contact [s]")
     ax.set_ylabel("mass [kg]")
-    ax.set_title("MPM phase: regimes (i) straight ejecta, (ii) curving ejecta")
+    ax.set_title("MPM phase: mass leaving the grid (the seed's regimes i, ii)")
     ax.legend(fontsize=8)
-    cls, tt = e["class"][:], e["t"][:]
+    cls, fate, tt = e["class"][:], e["fate"][:], e["t"][:]
     t0 = t[-1]
     t_end = float(json.loads(f["config"].attrs["config_json"])["t_end"])
     grid_t = np.geomspace(1.0, max(2.0, t_end - t0), 200) + t0
-    for k, lab in ((1, "re-impacted"), (2, "escaped")):
-        sel = (cls == k) & (e["fate"][:] >= 0)
-        ax2.plot(grid_t, [mass[sel & (tt <= g)].sum() for g in grid_t], label=lab)
-    ax2.axhline(float(e["captured_mass"][()]), color="tab:blue", ls=":", label="captured (end)")
+    # events in time (re-impact, crossing the escape radius), then the classes at the end
+    for k, lab in ((1, "re-impacted"), (2, "reached the escape radius")):
+        ax2.plot(grid_t, [mass[(fate == k) & (tt <= g)].sum() for g in grid_t], label=lab)
+    ends = [(float(e["captured_mass"][()]), "tab:green", "captured (end)"),
+            (float(mass[cls == 2].sum()), "tab:orange", "escaped (end: gone or unbound)")]
+    for value, colour, lab in ends:
+        ax2.axhline(value, color=colour, ls=":", lw=1.5, label=f"{lab}: {value:.3g} kg")
+    top = max([lin] + [v for v, _, _ in ends] + [float(mass[fate == 1].sum())])
     ax2.set_xscale("log")
-    ax2.set_yscale("symlog", linthresh=max(1.0, float(mass.min())))
+    ax2.set_yscale("symlog", linthresh=lin)
+    ax2.set_ylim(0.0, 3.0 * top)
     ax2.set_xlabel("time from first contact [s]")
     ax2.set_title("long term (iii): free flight to the end")
-    ax2.legend(fontsize=8)
+    ax2.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
