@@ -256,8 +256,8 @@ def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0,
                      free=NAMES) -> list[np.ndarray]:
     """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (normal, relative ``spread``
     on the angle and on the speed above escape, ``3 * spread`` on the log mass), the angle
-    clipped to its bounds; only the
-    parameters in ``free`` are perturbed (the others are held fixed by the fit)."""
+    clipped to its bounds; only the parameters in ``free`` are perturbed (the others are
+    held fixed by the fit)."""
     free = check_free(free)
     rng = np.random.default_rng(seed)
     out = [np.asarray(x0, float)]
@@ -300,7 +300,7 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
         raise ConfigError(f"optimizer = {optimizer!r} is invalid: must be one of {OPTIMIZERS}")
     if not (isinstance(steps, int) and steps >= 1):
         raise ConfigError(f"steps = {steps!r} is invalid: must be an integer >= 1")
-    for name, v, default in (("learning_rate", learning_rate, 0.1), ("clip", clip, 1.0)):
+    for name, v in (("learning_rate", learning_rate), ("clip", clip)):
         if optimizer == "lbfgs" and v is not None:
             raise ConfigError(f"{name} = {v!r} is invalid with optimizer = 'lbfgs': must be "
                               "left out (None); the line search sets the step")

@@ -230,7 +230,7 @@ def grazing_configuration_figure(f, path, k: int = 4):
         x, m, ph = x[order], mat[order], s["phase"][i][order]
         for row, (a, b, lab) in enumerate(((0, 2, "altitude z [km]"), (0, 1, "across y [km]"))):
             ax = axes[row, col]
-            ax.scatter(x[:, a], x[:, b], c=[cmap(k) for k in m], s=1.5)
+            ax.scatter(x[:, a], x[:, b], c=[cmap(j) for j in m], s=1.5)
             ax.scatter(x[ph == 1, a], x[ph == 1, b], s=16, facecolors="none", edgecolors="k",
                        lw=0.7)
             ax.set_xlim(lo[0] - 200, hi[0] + 200)

@@ -95,7 +95,6 @@ def elastic(E: float = 1.0e4, nu: float = 0.3, rho: float = 1000.0, dtype=jnp.fl
     return jaxmpm.LinearElastic(E, nu, rho, dtype=dtype)
 
 
-
 def datasets_without_units(path) -> list[str]:
     """The numeric datasets of the HDF5 file ``path`` that have no ``units`` attribute."""
     import h5py

@@ -239,11 +239,14 @@ def test_fit_refuses_bad_input_before_compiling(synthetic):
         inf.named("phobos-deimos", 0.5)
 
 
-def test_lbfgs_and_nonfinite_guard(short_target):
+def test_lbfgs_and_nonfinite_guard(short_target, tmp_path):
     cfg, tgt = SHORT, short_target
     start = TRUTH * np.array([1.3, 1.0, 1.0])
     res = inf.fit(tgt, cfg, [start], steps=3, optimizer="lbfgs", free=("angle",),
-                  progress=False)
+                  progress=False, out=str(tmp_path / "lbfgs.h5"))
+    with h5py.File(tmp_path / "lbfgs.h5") as f:  # no Adam settings recorded for L-BFGS
+        assert f.attrs["optimizer"] == "lbfgs" and "learning_rate" not in f.attrs
+        assert "clip" not in f.attrs and f["starts/0/loss"].shape == (3,)
     loss = res.history[0]["loss"]
     assert np.all(np.diff(loss) < 0), loss  # the Armijo line search only accepts decreases
     assert loss[-1] < 0.5 * loss[0], loss
