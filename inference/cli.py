@@ -94,11 +94,11 @@ def cmd_fit(args) -> int:
     from jaxmpm.cli import guarded
     from jaxmpm.io import check_writable
 
-    from .fit import MODES, NAMES, OPTIMIZERS, UNITS, fit, perturbed_starts
+    from .fit import ADAM_LEARNING_RATE, MODES, NAMES, OPTIMIZERS, UNITS, fit, perturbed_starts
 
     scenario = scenarios.get("grazing-mars")
     config = _config(args, scenario)
-    lr = 0.1 if args.lr is None else args.lr
+    lr = ADAM_LEARNING_RATE if args.lr is None else args.lr
     _check_options((
         ("--steps", args.steps, args.steps >= 1, ">= 1"),
         ("--starts", args.starts, args.starts >= 1, ">= 1"),
@@ -131,7 +131,7 @@ def cmd_fit(args) -> int:
         print(f"best (start {res.best_start + 1}): loss {res.loss:.4g}; angle "
               f"{math.degrees(a):.3f} deg, speed {v:.1f} m/s, mass {m:.4g} kg")
         if not args.no_laplace:
-            from .uncertainty import laplace
+            from .uncertainty import LAPLACE_UNITS, laplace
 
             lap = laplace(target, setup.cfg, [a, v, m], base=p, free=free)
             with h5py.File(args.out, "a") as f:
@@ -139,7 +139,7 @@ def cmd_fit(args) -> int:
                 g.attrs["sigma"] = lap.sigma
                 g.attrs["coordinates"] = "angle [rad], speed [m/s], ln mass"
                 g.attrs["free"] = list(lap.free)
-                for k, units in lap.UNITS.items():
+                for k, units in LAPLACE_UNITS.items():
                     g.create_dataset(k, data=getattr(lap, k)).attrs["units"] = units
             print(lap.table())
         if args.slice:

@@ -154,7 +154,11 @@ class FitResult(NamedTuple):
     best_start: int
 
 
-def _optimizer(name, learning_rate=None, clip=None, steps=1):
+#: Adam's defaults: the learning rate (in the unbounded coordinates) and the global-norm clip
+ADAM_LEARNING_RATE, ADAM_CLIP = 0.1, 1.0
+
+
+def _optimizer(name, learning_rate=ADAM_LEARNING_RATE, clip=ADAM_CLIP, steps=1):
     """Adam (cosine-decayed ``learning_rate``, global-norm ``clip``, non-finite updates
     skipped) or L-BFGS with a backtracking line search (which takes neither)."""
     if name == "adam":
@@ -254,9 +258,9 @@ def check_free(free) -> tuple[str, ...]:
 
 def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0,
                      free=NAMES) -> list[np.ndarray]:
-    """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (normal, relative ``spread``
-    on the angle and on the speed above escape, ``3 * spread`` on the log mass), the angle
-    clipped to its bounds; only the parameters in ``free`` are perturbed (the others are
+    """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (the angle by a normal relative
+    ``spread``, clipped to its bounds; the speed above escape log-normally by ``spread``, the
+    mass by ``3 * spread``); only the parameters in ``free`` are perturbed (the others are
     held fixed by the fit)."""
     free = check_free(free)
     rng = np.random.default_rng(seed)
@@ -306,8 +310,8 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
                               "left out (None); the line search sets the step")
         if v is not None and not (v > 0 and math.isfinite(v)):
             raise ConfigError(f"{name} = {v!r} is invalid: must be a finite number > 0")
-    adam = {"learning_rate": 0.1 if learning_rate is None else learning_rate,
-            "clip": 1.0 if clip is None else clip} if optimizer == "adam" else {}
+    adam = {"learning_rate": ADAM_LEARNING_RATE if learning_rate is None else learning_rate,
+            "clip": ADAM_CLIP if clip is None else clip} if optimizer == "adam" else {}
     check_target(target, cfg)
     if out:
         from jaxmpm.io import check_writable

@@ -53,6 +53,12 @@ class _ByValue:
         return isinstance(other, _ByValue) and self.key == other.key
 
 
+#: The ``units`` attribute of each array of :class:`Laplace` in a fit file's ``/laplace``
+LAPLACE_UNITS = {"x": "rad, m/s, kg", "covariance": "products of (rad, m/s, 1 (ln mass))",
+                 "std": "rad, m/s, kg", "correlation": "1",
+                 "jacobian": "1 per (rad, m/s, 1 (ln mass)) of the free parameters"}
+
+
 class Laplace(NamedTuple):
     x: np.ndarray  # (3,) angle [rad], speed [m/s], mass [kg]
     covariance: np.ndarray  # (3, 3) in (angle, speed, ln mass); 0 for fixed parameters
@@ -61,11 +67,6 @@ class Laplace(NamedTuple):
     jacobian: np.ndarray  # (m, k) of r / sigma w.r.t. the k free (angle, speed, ln mass)
     sigma: float
     free: tuple = NAMES  # the parameters the covariance is over (the others held fixed)
-
-    #: the ``units`` attribute of each array in a fit file's ``/laplace`` group
-    UNITS = {"x": "rad, m/s, kg", "covariance": "products of (rad, m/s, 1 (ln mass))",
-             "std": "rad, m/s, kg", "correlation": "1",
-             "jacobian": "1 per (rad, m/s, 1 (ln mass)) of the free parameters"}
 
     def table(self) -> str:
         a, v, m = self.x

@@ -264,11 +264,11 @@ def _info_grazing(path, f) -> int:
           f"ice exposed over {float(t['ice_exposed_area'][()]) / 1e6:.4g} km^2")
     if len(dug):
         seg = w[dug[0]: dug[-1] + 1]
-        k = max(1, len(seg) // 3)
+        k = max(1, len(seg) // 3)  # about a third at each end; the rest is the middle
+        mid = seg[k:len(seg) - k] if len(seg) > 2 * k else seg
         print(f"width:       mean {np.mean(np.r_[seg[:k], seg[-k:]]) / 1e3:.0f} km over the "
-              "first and last thirds of the trench, "
-              f"{np.mean(seg[k:len(seg) - k] if len(seg) > 2 * k else seg) / 1e3:.0f} km over the "
-              f"middle third, max {seg.max() / 1e3:.0f} km (along {len(seg)} bins)")
+              f"first and last {k} bins, {np.mean(mid) / 1e3:.0f} km over the middle "
+              f"{len(mid)}, max {seg.max() / 1e3:.0f} km (along {len(seg)} bins)")
     e = f["outcome/ejecta"]
     print(f"ejecta:      captured {float(e['captured_mass'][()]):.4g} kg, escaped "
           f"{float(e['escaped_mass'][()]):.4g} kg, re-impacted "

@@ -357,7 +357,7 @@ def total_mass(state: State) -> Array:
 
 def diagnostics(model: MPM, state: State) -> dict[str, Array]:
     """What is recorded every step: time [s], kinetic and strain energy [J], total mass [kg]
-    (scalars) and momentum [kg m/s] (a ``(dim,)`` vector)."""
+    (scalars) and momentum [kg m/s] (a ``(dim,)`` vector); per metre of thickness in 2D."""
     return {
         "time": state.time,
         "kinetic_energy": kinetic_energy(state),

@@ -236,7 +236,8 @@ def grazing_configuration_figure(f, path, k: int = 4):
             ax.set_xlim(lo[0] - 200, hi[0] + 200)
             if row == 0:
                 ax.set_ylim(lo[2] - 100, ztop / 1e3)
-                ax.set_title(f"t = {times[i]:.4g} s")
+                # free particles have left the grid, and mostly these axes too
+                ax.set_title(f"t = {times[i]:.4g} s, {int(np.sum(ph == 1))} in free flight")
             else:
                 ax.set_ylim(lo[1] - 100, hi[1] + 100)
                 ax.set_aspect("equal")
@@ -287,12 +288,13 @@ def ejecta_budget_figure(f, path):
     for key, lab in (("mass_free", "in free flight"), ("mass_landed", "landed")):
         ax.plot(t, b[key][:], label=lab)
     ax.set_yscale("symlog", linthresh=lin)
-    ax.set_ylim(bottom=0.0)
+    curves = [b["mass_on_grid"][0] - b["mass_on_grid"][:], b["mass_free"][:], b["mass_landed"][:]]
+    ax.set_ylim(0.0, 3.0 * max([lin] + [float(np.max(c)) for c in curves]))
     ax.set_xlabel("time from first contact [s]")
     ax.set_ylabel("mass [kg]")
     ax.set_title("MPM phase: mass leaving the grid (the seed's regimes i, ii)")
     ax.legend(fontsize=8)
-    cls, fate, tt = e["class"][:], e["fate"][:], e["t"][:]
+    fate, tt = e["fate"][:], e["t"][:]
     t0 = t[-1]
     t_end = float(json.loads(f["config"].attrs["config_json"])["t_end"])
     grid_t = np.geomspace(1.0, max(2.0, t_end - t0), 200) + t0
@@ -300,7 +302,7 @@ def ejecta_budget_figure(f, path):
     for k, lab in ((1, "re-impacted"), (2, "reached the escape radius")):
         ax2.plot(grid_t, [mass[(fate == k) & (tt <= g)].sum() for g in grid_t], label=lab)
     ends = [(float(e["captured_mass"][()]), "tab:green", "captured (end)"),
-            (float(mass[cls == 2].sum()), "tab:orange", "escaped (end: gone or unbound)")]
+            (float(e["escaped_mass"][()]), "tab:orange", "escaped (end: gone or unbound)")]
     for value, colour, lab in ends:
         ax2.axhline(value, color=colour, ls=":", lw=1.5, label=f"{lab}: {value:.3g} kg")
     top = max([lin] + [v for v, _, _ in ends] + [float(mass[fate == 1].sum())])
@@ -317,7 +319,6 @@ def ejecta_budget_figure(f, path):
 
 def grazing_orbits_figure(f, path):
     """Captured debris orbits in Mars's equatorial plane with Phobos and Deimos."""
-    from .constants import SI
     from .orbits import elements
 
     e = f["outcome/ejecta"]

@@ -220,7 +220,8 @@ def test_fit_refuses_bad_input_before_compiling(synthetic):
     for kw, match in ((dict(optimizer="sgd"), "optimizer = 'sgd'"), (dict(steps=0), "steps = 0"),
                       (dict(learning_rate=-1.0), "learning_rate = -1.0"),
                       (dict(clip=float("nan")), "clip = nan"),
-                      (dict(optimizer="lbfgs", learning_rate=0.1), "left out"),
+                      (dict(optimizer="lbfgs", learning_rate=0.1), "learning_rate = 0.1 .*left"),
+                      (dict(optimizer="lbfgs", clip=1.0), "clip = 1.0 .*left"),
                       (dict(free=("depth",)), "free = "), (dict(mode="central"), "mode = ")):
         with pytest.raises(ConfigError, match=match):
             inf.fit(synthetic, CFG, [TRUTH], progress=False, **kw)
@@ -507,6 +508,9 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
         assert list(f.attrs["free"]) == ["angle", "speed", "mass"]
         assert f.attrs["learning_rate"] == 0.1 and f["slice/loss"].shape == (3, 3)
         assert f["best/x"].attrs["units"] == "rad, m/s, kg"
+        assert f["laplace/std"].attrs["units"] == "rad, m/s, kg"
+        assert f["slice/values0"].attrs["units"] == "m/s"  # the slice in speed and mass
+        assert f["slice/values1"].attrs["units"] == "kg" and f["slice/loss"].attrs["units"] == "1"
     assert datasets_without_units(fit) == []
     # the material side: the topsoil's thickness fitted to the same trench from 13 deg
     props = str(tmp_path / "props.h5")
