@@ -215,14 +215,15 @@ class _Writer:
             d[-1] = v
         self.f.flush()
 
-    def close(self, result: FitResult | None = None, extra: dict | None = None):
-        if result is not None:
+    def close(self, x=None, loss=None, start=None):
+        """Write ``/best`` (``x`` with its units, attrs ``loss`` and ``start`` if given) when
+        ``x`` is given, and close the file."""
+        if x is not None:
             g = self.f.create_group("best")
-            g.attrs["start"] = result.best_start
-            g.attrs["loss"] = result.loss
-            g.create_dataset("x", data=as_vector(result.params)).attrs["units"] = self.units
-        for k, v in (extra or {}).items():
-            self.f[k] = v
+            g.attrs["loss"] = loss
+            if start is not None:
+                g.attrs["start"] = start
+            g.create_dataset("x", data=np.asarray(x)).attrs["units"] = self.units
         self.f.close()
 
 
@@ -360,7 +361,7 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
     result = FitResult(params=with_values(base, best[1]), loss=best[0], history=history,
                        best_start=best[2])
     if writer:
-        writer.close(result)
+        writer.close(as_vector(result.params), result.loss, result.best_start)
     return result
 
 

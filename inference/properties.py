@@ -165,9 +165,6 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
         _require_finite(best[1], "")
     props = with_entries(start, idx, jnp.asarray(best[1]))
     if writer:
-        writer.f.create_group("best").attrs["loss"] = best[0]
-        writer.f["best/x"] = best[1]
-        writer.f["best/x"].attrs["units"] = writer.units
-        writer.close()
+        writer.close(best[1], best[0])
     return PropertyFit(properties=props, loss=best[0], names=names,
                        values=np.asarray(best[1]), history=rows)
