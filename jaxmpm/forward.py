@@ -9,9 +9,11 @@ tangent costs about 1x.
 
 Here :func:`step` gets a ``jax.custom_jvp`` whose tangent-linear step is written out for
 the particle-grid transfers, the one part whose cost is per index rather than per value:
-the primal and every tangent of a particle-node quantity go through **one** scatter and
-**one** gather as extra channels (``c (1 + k)`` channels; the stencil's indices and
-weights are computed once), with the tangent axis last.  Under ``vmap`` over the
+the tangents of a particle-node quantity go through one scatter or gather on the primal's
+stencil (indices and weights computed once), with the tangent axis last: ``c k`` channels
+beside the primal's ``c`` for the first scatter and gather (XLA computes the two sets of
+values faster apart), ``c (1 + k)`` in one transfer for the MUSL remap and its gather
+(faster together; both measured, ``benchmarks/RESULTS.md``).  Under ``vmap`` over the
 tangents (``jacfwd``) a ``jax.custom_batching.custom_vmap`` rule moves the tangent axis
 last and back.  The per-node and per-particle pieces (boundary conditions, nodal
 divisions, stress update and return map) take their tangents from ``jax.jvp`` of the same
@@ -137,6 +139,16 @@ def _unpack(a, c):
     return a[..., 0], a[..., 1:]
 
 
+def _p2g_last(g, s, values):
+    """:func:`p2g` of ``(n, k, c, K)`` values with a trailing tangent axis -> ``(nodes, c, K)``."""
+    return p2g(g, s, values.reshape(values.shape[:2] + (-1,))).reshape((-1,) + values.shape[2:])
+
+
+def _g2p_last(s, nodal):
+    """:func:`g2p` of ``(nodes, c, K)`` nodal values -> ``(n, k, c, K)``."""
+    return g2p(s, nodal.reshape(nodal.shape[0], -1)).reshape(s.index.shape + nodal.shape[1:])
+
+
 def _dual(model, state: State, active, t):
     """One MUSL step and its tangent-linear step; tangents ``t`` (x, v, mass, volume,
     stress) carry a trailing axis of ``k`` directions."""
@@ -165,7 +177,7 @@ def _dual(model, state: State, active, t):
     N, G, Nt, Gt = _materialise(state.step, N, G, Nt, Gt)
     nodes = g.node_positions(p.x.dtype).reshape(-1, d)
 
-    # P2G: mass, momentum and internal force with their tangents, one scatter
+    # P2G: mass, momentum and internal force, and their tangents
     m_p, v_p, V = p.mass, p.v, p.volume
     sig = voigt_to_tensor(p.stress, d)  # (n, d, d)
     dsig = jnp.moveaxis(voigt_to_tensor(jnp.moveaxis(dS, -1, 1), d), 1, -1)  # (n, d, d, K)
@@ -178,17 +190,21 @@ def _dual(model, state: State, active, t):
                                         + jnp.sum(sig[:, None, :, :, None] * Gt[:, :, None], 3)))
     mv = Nm[..., None] * v_p[:, None]
     mv_t = Nm_t[:, :, None] * v_p[:, None, :, None] + Nm[..., None, None] * dv[:, None]
-    vals = _pack(jnp.concatenate([Nm[..., None], mv, f], -1),
-                 jnp.concatenate([Nm_t[:, :, None], mv_t, f_t], 2))
-    nodal, nodal_t = _unpack(p2g(g, s, vals), 1 + 2 * d)
+    # the primal and the tangents in two scatters on the same stencil: packed into one,
+    # XLA computed the 28 interleaved channels in one loop (with the grid update's gather
+    # below split the same way: the fused step 6 % faster; splitting the remap and its
+    # gather too was slower; benchmarks/RESULTS.md, session 11)
+    nodal = p2g(g, s, jnp.concatenate([Nm[..., None], mv, f], -1))
+    nodal_t = _p2g_last(g, s, jnp.concatenate([Nm_t[:, :, None], mv_t, f_t], 2))
     m, mom, fn = nodal[:, 0], nodal[:, 1:1 + d], nodal[:, 1 + d:]
     m_t, mom_t, fn_t = nodal_t[:, 0], nodal_t[:, 1:1 + d], nodal_t[:, 1 + d:]
 
-    # grid update (autodiff of the same function), G2P with the tangents in one gather
+    # grid update (autodiff of the same function), G2P of it and of its tangents
     (a, v_new), (a_t, v_new_t) = _jvp_last(
         lambda m, mom, f: _grid_update(model, nodes, m, mom, f), (m, mom, fn), (m_t, mom_t, fn_t))
-    gp, gt = _unpack(g2p(s, _materialise(state.step, _pack(jnp.concatenate([a, v_new], -1),
-                                               jnp.concatenate([a_t, v_new_t], 1)))), 2 * d)
+    grid, grid_t = _materialise(state.step, jnp.concatenate([a, v_new], -1),
+                                jnp.concatenate([a_t, v_new_t], 1))
+    gp, gt = g2p(s, grid), _g2p_last(s, grid_t)
     av = jnp.sum(N[..., None] * gp, axis=1)
     av_t = jnp.sum(Nt[:, :, None] * gp[..., None] + N[..., None, None] * gt, axis=1)
     x, x_t = p.x + dt * av[:, d:], dx + dt * av_t[:, d:]
