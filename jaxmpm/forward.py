@@ -10,10 +10,11 @@ tangent costs about 1x.
 Here :func:`step` gets a ``jax.custom_jvp`` whose tangent-linear step is written out for
 the particle-grid transfers, the one part whose cost is per index rather than per value:
 the tangents of a particle-node quantity go through one scatter or gather on the primal's
-stencil (indices and weights computed once), with the tangent axis last: ``c k`` channels
-beside the primal's ``c`` for the first scatter and gather (XLA computes the two sets of
-values faster apart), ``c (1 + k)`` in one transfer for the MUSL remap and its gather
-(faster together; both measured, ``benchmarks/RESULTS.md``).  Under ``vmap`` over the
+stencil (indices and weights computed once), with the tangent axis last: for ``k``
+tangents, ``c k`` channels beside the primal's ``c`` for the first scatter and gather
+(faster apart), ``c (1 + k)`` in one transfer for the MUSL remap and its gather (faster
+together; both measured, ``benchmarks/RESULTS.md``).  In the code below ``k`` counts the
+stencil's nodes and ``K`` the tangents.  Under ``vmap`` over the
 tangents (``jacfwd``) a ``jax.custom_batching.custom_vmap`` rule moves the tangent axis
 last and back.  The per-node and per-particle pieces (boundary conditions, nodal
 divisions, stress update and return map) take their tangents from ``jax.jvp`` of the same
@@ -190,10 +191,11 @@ def _dual(model, state: State, active, t):
                                         + jnp.sum(sig[:, None, :, :, None] * Gt[:, :, None], 3)))
     mv = Nm[..., None] * v_p[:, None]
     mv_t = Nm_t[:, :, None] * v_p[:, None, :, None] + Nm[..., None, None] * dv[:, None]
-    # the primal and the tangents in two scatters on the same stencil: packed into one,
-    # XLA computed the 28 interleaved channels in one loop (with the grid update's gather
-    # below split the same way: the fused step 6 % faster; splitting the remap and its
-    # gather too was slower; benchmarks/RESULTS.md, session 11)
+    # the primal and the tangents in two scatters on the same stencil, not one packed
+    # transfer of their interleaved channels; with the grid update's gather below split the
+    # same way (which is where the gain is), the fused step 6-9 % faster (A/B in one
+    # process, four runs); splitting the remap and its gather too was slower
+    # (benchmarks/RESULTS.md, session 11)
     nodal = p2g(g, s, jnp.concatenate([Nm[..., None], mv, f], -1))
     nodal_t = _p2g_last(g, s, jnp.concatenate([Nm_t[:, :, None], mv_t, f_t], 2))
     m, mom, fn = nodal[:, 0], nodal[:, 1:1 + d], nodal[:, 1 + d:]
