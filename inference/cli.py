@@ -94,17 +94,17 @@ def cmd_fit(args) -> int:
     from jaxmpm.cli import guarded
     from jaxmpm.io import check_writable
 
-    from .fit import ADAM_LEARNING_RATE, MODES, NAMES, OPTIMIZERS, UNITS, fit, perturbed_starts
+    from .fit import MODES, NAMES, OPTIMIZERS, UNITS, fit, perturbed_starts
 
     scenario = scenarios.get("grazing-mars")
     config = _config(args, scenario)
-    lr = ADAM_LEARNING_RATE if args.lr is None else args.lr
     _check_options((
         ("--steps", args.steps, args.steps >= 1, ">= 1"),
         ("--starts", args.starts, args.starts >= 1, ">= 1"),
         ("--optimizer", args.optimizer, args.optimizer in OPTIMIZERS, f"one of {OPTIMIZERS}"),
         ("--mode", args.mode, args.mode in MODES, f"one of {MODES}"),
-        ("--lr", args.lr, lr > 0 and math.isfinite(lr), "a finite number > 0"),
+        ("--lr", args.lr, args.lr is None or (args.lr > 0 and math.isfinite(args.lr)),
+         "a finite number > 0"),
         ("--lr", args.lr, args.lr is None or args.optimizer == "adam",
          "left out with --optimizer lbfgs (its line search sets the step)"),
         ("--slice", args.slice, args.slice == 0 or (args.slice >= 3 and args.slice % 2),

@@ -152,7 +152,7 @@ def _g2p_last(s, nodal):
 
 def _dual(model, state: State, active, t):
     """One MUSL step and its tangent-linear step; tangents ``t`` (x, v, mass, volume,
-    stress) carry a trailing axis of ``k`` directions."""
+    stress) carry a trailing axis of ``K`` directions (``k``: the stencil's nodes)."""
     from .mpm import (
         _active_stencil,
         _constrain,

@@ -283,13 +283,13 @@ def ejecta_budget_figure(f, path):
     t = b["time"][:]
     lin = max(1.0, float(mass.min()))  # symlog: linear below one particle's mass
     # the net loss underneath, wide and pale: free flight + landed equals it (mass closes)
-    ax.plot(t, b["mass_on_grid"][0] - b["mass_on_grid"][:], color="0.75", lw=5,
-            label="left the grid (net)")
-    for key, lab in (("mass_free", "in free flight"), ("mass_landed", "landed")):
-        ax.plot(t, b[key][:], label=lab)
+    on_grid = b["mass_on_grid"][:]
+    curves = {"left the grid (net)": on_grid[0] - on_grid, "in free flight": b["mass_free"][:],
+              "landed": b["mass_landed"][:]}
+    for lab, c in curves.items():
+        ax.plot(t, c, label=lab, **({"color": "0.75", "lw": 5} if "net" in lab else {}))
     ax.set_yscale("symlog", linthresh=lin)
-    curves = [b["mass_on_grid"][0] - b["mass_on_grid"][:], b["mass_free"][:], b["mass_landed"][:]]
-    ax.set_ylim(0.0, 3.0 * max([lin] + [float(np.max(c)) for c in curves]))
+    ax.set_ylim(0.0, 3.0 * max([lin] + [float(np.max(c)) for c in curves.values()]))
     ax.set_xlabel("time from first contact [s]")
     ax.set_ylabel("mass [kg]")
     ax.set_title("MPM phase: mass leaving the grid (the seed's regimes i, ii)")
