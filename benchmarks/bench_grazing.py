@@ -27,19 +27,19 @@ def one(spacing: float, dtype: str) -> dict:
     import numpy as np
 
     import jaxmpm.scenarios as S
-    from jaxmpm import grazing as gz
-    from jaxmpm.loop import repeated
+    import jaxmpm
+    from jaxmpm.loops import repeated
 
     setup = S.get("grazing-mars").build(spacing=spacing, dtype=dtype)
     cfg = setup.cfg
     rec = {"spacing_m": spacing, "dtype": dtype}
     t0 = time.perf_counter()
-    start = jax.block_until_ready(eqx.filter_jit(gz.initial)(setup.params, cfg))
+    start = jax.block_until_ready(eqx.filter_jit(jaxmpm.impact.initial)(setup.params, cfg))
     rec["approach_s"] = round(time.perf_counter() - t0, 2)
     n = int(start.coupled.phase.shape[0])
-    model = gz.model_for(cfg)
-    steps = gz.n_steps(cfg)
-    run = eqx.filter_jit(repeated(lambda c: gz.coupled_step(model, c), steps))
+    model = jaxmpm.impact.model_for(cfg)
+    steps = jaxmpm.impact.n_steps(cfg)
+    run = eqx.filter_jit(repeated(lambda c: jaxmpm.impact.coupled_step(model, c), steps))
     t = time.perf_counter()
     final = jax.block_until_ready(run(start.coupled))
     rec["mpm_s"] = round(time.perf_counter() - t, 2)
@@ -47,8 +47,8 @@ def one(spacing: float, dtype: str) -> dict:
     gz.control_surface(cfg)
     rec["control_run_s"] = round(time.perf_counter() - t, 2)
     t = time.perf_counter()
-    tr = jax.block_until_ready(eqx.filter_jit(gz.trench)(cfg, final, start.n_patch))
-    ej = jax.block_until_ready(eqx.filter_jit(gz.ejecta)(cfg, start, final, gz.gravity_for(cfg)))
+    tr = jax.block_until_ready(eqx.filter_jit(jaxmpm.outcome.trench)(cfg, final, start.n_patch))
+    ej = jax.block_until_ready(eqx.filter_jit(jaxmpm.outcome.ejecta)(cfg, start, final, jaxmpm.impact.gravity_for(cfg)))
     rec["trench_and_flight_s"] = round(time.perf_counter() - t, 2)
     rec.update(particles=n, grid_cells=list(model.grid.cells), mpm_steps=steps,
                dt_s=round(model.dt, 4), free_particles=int(np.sum(np.asarray(final.phase) == 1)),

@@ -25,8 +25,8 @@ Valles + Phobos/Deimos loss:
 * step: one coupled MPM step 300 steps into the seed-scale impact, per step over 20 steps
   (after compilation, the five timed in turn, best and median of 5 rounds): the primal;
   forward mode over 3 random state tangents with JAX's own rule and the fused one
-  (``MPM(jvp="fused")``); value and gradient of a scalar of the state with JAX's own
-  reverse mode and the hand-written adjoint (``MPM(vjp="fused")``), both without
+  (``MPM(rule=jaxmpm.mpm.FusedForward())``); value and gradient of a scalar of the state with JAX's own
+  reverse mode and the hand-written adjoint (``MPM(rule=jaxmpm.mpm.FusedAdjoint())``), both without
   checkpointing.
 * gradient norm against the simulated horizon (MPM duration) at a coarse spacing, to show
   where gradients stop being informative.
@@ -80,7 +80,7 @@ def derivatives(spacing: float, repeats: int, reverse=("sqrt",)) -> list[dict]:
     import inference as inf
     import jaxmpm.scenarios as S
     from inference.fit import Transform, objective
-    from jaxmpm import grazing as gz
+    import jaxmpm
 
     setup = S.get("grazing-mars").build(spacing=spacing)
     cfg = setup.cfg
@@ -90,14 +90,14 @@ def derivatives(spacing: float, repeats: int, reverse=("sqrt",)) -> list[dict]:
     value = jax.jit(objective(target, cfg, setup.params, tf))
     fwd = jax.jit(jax.value_and_grad(objective(target, cfg, setup.params, tf, mode="forward")))
     revs = [jax.jit(jax.value_and_grad(objective(
-        target, dataclasses.replace(cfg, checkpoints=c), setup.params, tf, mode="reverse")))
+        target, cfg.replace(checkpoints=c), setup.params, tf, mode="reverse")))
         for c in reverse]
-    n = len(gz.patch(cfg).x) + cfg.impactor_particles
+    n = len(jaxmpm.impact.patch(cfg).x) + cfg.impactor_particles
     rows = []
     (t_val, med_val), *timed = _interleaved((value, fwd, *revs), u, repeats=repeats)
     m_val = _memory(value, u)
     base = {"spacing_m": spacing, "particles": n,
-            "mpm_steps": gz.n_steps(cfg)}
+            "mpm_steps": jaxmpm.impact.n_steps(cfg)}
     rows.append({**base, "what": "forward (loss)", "seconds": round(t_val, 2),
                  "median_s": round(med_val, 2), "repeats": repeats,
                  "memory_mb": round(m_val / 2**20, 1)})
@@ -125,23 +125,23 @@ def properties(spacing: float, repeats: int) -> list[dict]:
 
     import inference as inf
     import jaxmpm.scenarios as S
-    from jaxmpm import grazing as gz
+    import jaxmpm
 
     setup = S.get("grazing-mars").build(spacing=spacing)
-    cfg = dataclasses.replace(setup.cfg, checkpoints="sqrt")
+    cfg = setup.cfg.replace(checkpoints="sqrt")
     target = inf.named("valles+phobos-deimos")
-    props = gz.properties(cfg)
+    props = jaxmpm.properties(cfg)
 
     def loss(q):
-        return inf.loss(gz.simulate(setup.params, cfg, properties=q), cfg, target)
+        return inf.loss(jaxmpm.simulate(setup.params, cfg, properties=q), cfg, target)
 
-    plain = jax.jit(lambda q: inf.loss(gz.simulate(setup.params, cfg), cfg, target))
+    plain = jax.jit(lambda q: inf.loss(jaxmpm.simulate(setup.params, cfg), cfg, target))
     value = jax.jit(loss)
     grad = jax.jit(jax.value_and_grad(loss))
     (t0, m0), (t1, m1), (t2, m2) = _interleaved((plain, value, grad), props, repeats=repeats)
     k = sum(np.size(a) for a in jax.tree.leaves(props))
     g = grad(props)[1]
-    base = {"spacing_m": spacing, "mpm_steps": gz.n_steps(cfg), "parameters": k}
+    base = {"spacing_m": spacing, "mpm_steps": jaxmpm.impact.n_steps(cfg), "parameters": k}
     rows = [{**base, "what": "forward (loss), configuration's properties", "seconds": round(t0, 2),
              "median_s": round(m0, 2), "memory_mb": round(_memory(plain, props) / 2**20, 1)},
             {**base, "what": "forward (loss), properties as inputs (+ control run)",
@@ -165,14 +165,14 @@ def steps(spacing: float, k: int = 20, into: int = 300) -> list[dict]:
     import jax.numpy as jnp
 
     import jaxmpm.scenarios as S
-    from jaxmpm import grazing as gz
-    from jaxmpm.loop import repeated
+    import jaxmpm
+    from jaxmpm.loops import repeated
 
     setup = S.get("grazing-mars").build(spacing=spacing)
     cfg = setup.cfg
-    model = gz.model_for(cfg)
-    c0 = jax.jit(repeated(lambda c: gz.coupled_step(model, c), into))(
-        gz.initial(setup.params, cfg).coupled)
+    model = jaxmpm.impact.model_for(cfg)
+    c0 = jax.jit(repeated(lambda c: jaxmpm.impact.coupled_step(model, c), into))(
+        jaxmpm.impact.initial(setup.params, cfg).coupled)
 
     def fields(c):
         p = c.state.particles
@@ -180,7 +180,7 @@ def steps(spacing: float, k: int = 20, into: int = 300) -> list[dict]:
 
     def run(m, leaves):
         c = eqx.tree_at(fields, c0, leaves)
-        return fields(repeated(lambda c: gz.coupled_step(m, c), k)(c))
+        return fields(repeated(lambda c: jaxmpm.impact.coupled_step(m, c), k)(c))
 
     x0 = fields(c0)
     key = jax.random.PRNGKey(1)
@@ -199,9 +199,9 @@ def steps(spacing: float, k: int = 20, into: int = 300) -> list[dict]:
     cases = [("primal", jax.jit(lambda x: run(model, x))),
              ("forward mode, 3 tangents, JAX's rule", jvp3(model)),
              ("forward mode, 3 tangents, fused rule",
-              jvp3(dataclasses.replace(model, jvp="fused"))),
+              jvp3(dataclasses.replace(model, rule=jaxmpm.mpm.FusedForward()))),
              ("value + grad, JAX's reverse mode", grad(model)),
-             ("value + grad, hand-written adjoint", grad(dataclasses.replace(model, vjp="fused")))]
+             ("value + grad, hand-written adjoint", grad(dataclasses.replace(model, rule=jaxmpm.mpm.FusedAdjoint())))]
     timed = _interleaved([f for _, f in cases], x0, repeats=5)
     base, base_med = timed[0]
     return [{"what": f"coupled step: {name}", "spacing_m": spacing,
@@ -231,7 +231,7 @@ def compile_times(spacing: float, duration: float) -> list[dict]:
     for rnd in (1, 2):
         for name, mode, grad in (("loss", "forward", False), ("forward mode", "forward", True),
                                  ("reverse mode", "reverse", True)):
-            c = dataclasses.replace(cfg, checkpoints="sqrt") if mode == "reverse" else cfg
+            c = cfg.replace(checkpoints="sqrt") if mode == "reverse" else cfg
             f = objective(target, c, setup.params, tf, mode=mode)
             f = jax.jit(jax.value_and_grad(f) if grad else f)
             t0 = time.perf_counter()
@@ -276,12 +276,12 @@ def ensemble(spacing: float, members: int, chunk) -> dict:
 
     import inference as inf
     import jaxmpm.scenarios as S
-    from jaxmpm import grazing as gz
+    import jaxmpm
 
     setup = S.get("grazing-mars").build(spacing=spacing)
     cfg = setup.cfg
     x0 = inf.as_vector(setup.params)
-    one = jax.jit(lambda x: inf.summary(gz.simulate(inf.with_values(setup.params, x), cfg)))
+    one = jax.jit(lambda x: inf.summary(jaxmpm.simulate(inf.with_values(setup.params, x), cfg)))
     xs = np.stack([x0 * np.array([1 + 0.02 * k, 1 - 0.01 * k, 1 + 0.05 * k])
                    for k in range(members)])
     (t_one, _), (t_ens, _) = _interleaved(

@@ -102,7 +102,7 @@ def bench_forward(bc, n, steps, repeats, checks, sort):
 def bench_derivatives(bc, n, steps, repeats, checkpoints):
     """Forward run, reverse-mode gradient (treeverse checkpointing) and forward-mode jvp
     w.r.t. 3 parameters, of a shape-sensitive loss (second moment of the positions); reverse
-    mode with JAX's own rule and with the hand-written adjoint (``MPM(vjp="fused")``)."""
+    mode with JAX's own rule and with the hand-written adjoint (``MPM(rule=jaxmpm.mpm.FusedAdjoint())``)."""
     import dataclasses
 
     import equinox as eqx

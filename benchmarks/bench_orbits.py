@@ -31,7 +31,7 @@ def main():
     import jax
 
     import jaxmpm.scenarios as S
-    from jaxmpm.capture import classify
+    from jaxmpm.gravity.capture import classify
     from jaxmpm.gravity import fly
 
     s = S.get("orbits").build(count=args.n, chunk=args.n, rtol=args.rtol, j2=not args.no_j2)

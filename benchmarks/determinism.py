@@ -28,13 +28,13 @@ def main():
     import jax.numpy as jnp
 
     import jaxmpm.scenarios as S
-    from jaxmpm import grazing as gz
-    from jaxmpm.loop import repeated
+    import jaxmpm
+    from jaxmpm.loops import repeated
 
     setup = S.get("grazing-mars").build(spacing=args.spacing)
-    model = gz.model_for(setup.cfg)
-    c0 = gz.initial(setup.params, setup.cfg).coupled
-    run = jax.jit(repeated(lambda c: gz.coupled_step(model, c), args.steps))
+    model = jaxmpm.impact.model_for(setup.cfg)
+    c0 = jaxmpm.impact.initial(setup.params, setup.cfg).coupled
+    run = jax.jit(repeated(lambda c: jaxmpm.impact.coupled_step(model, c), args.steps))
     a, b = (run(c0).state.particles for _ in range(2))
     diff = {f: float(jnp.max(jnp.abs(getattr(a, f) - getattr(b, f))))
             for f in ("x", "v", "stress")}

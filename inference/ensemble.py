@@ -32,9 +32,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
+from jaxmpm.gravity.capture import CAPTURED
 
-from jaxmpm import grazing as gz
-from jaxmpm.capture import CAPTURED
+import jaxmpm
 from jaxmpm.errors import ConfigError
 from jaxmpm.io import check_writable
 
@@ -142,7 +142,7 @@ def _compiled(fn, devices: tuple, batch_size: int):
     return f, NamedSharding(mesh, spec)
 
 
-def base_params(cfg: gz.GrazingConfig, density: float, azimuth: float) -> gz.ImpactParams:
+def base_params(cfg: jaxmpm.GrazingConfig, density: float, azimuth: float) -> jaxmpm.ImpactParams:
     """The configuration's nominal impact with the impactor ``density`` and track
     ``azimuth`` [rad] that a batch shares (its rows give angle, speed and mass)."""
     nominal = cfg.nominal()
@@ -152,14 +152,14 @@ def base_params(cfg: gz.GrazingConfig, density: float, azimuth: float) -> gz.Imp
 
 
 @functools.lru_cache(maxsize=16)
-def _member(cfg: gz.GrazingConfig, density: float, azimuth: float):
+def _member(cfg: jaxmpm.GrazingConfig, density: float, azimuth: float):
     """``x -> summary(simulate(...))`` for one configuration (one function object per
     configuration, so that :func:`_compiled` finds it again)."""
     base = base_params(cfg, density, azimuth)
-    return lambda x: summary(gz.simulate(with_values(base, x), cfg))
+    return lambda x: summary(jaxmpm.simulate(with_values(base, x), cfg))
 
 
-def ensemble(xs, cfg: gz.GrazingConfig, base: gz.ImpactParams | None = None, *,
+def ensemble(xs, cfg: jaxmpm.GrazingConfig, base: jaxmpm.ImpactParams | None = None, *,
              devices=None, out: str | None = None, chunk: int | str | None = "auto") -> Summary:
     """:class:`Summary` of ``simulate`` for each row (angle [rad], speed [m/s], mass [kg])
     of ``xs``, split across ``devices`` (``chunk``: see :func:`sharded_map`); written to
@@ -208,13 +208,12 @@ def plot(xs, res: Summary, out_dir) -> list[str]:
 
     import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from jaxmpm.plot import subplots
 
     os.makedirs(out_dir, exist_ok=True)
     a, v, m = np.degrees(xs[:, 0]), xs[:, 1] / 1e3, xs[:, 2]
     files = []
-    fig, axs = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
+    fig, axs = subplots(2, 2, figsize=(10, 7), constrained_layout=True)
     for ax, y, lab in ((axs[0, 0], res.trench_length / 1e3, "trench length [km]"),
                        (axs[1, 0], res.trench_max_width / 1e3, "max trench width [km]")):
         sc = ax.scatter(a, y, c=v, cmap="viridis")
@@ -228,8 +227,7 @@ def plot(xs, res: Summary, out_dir) -> list[str]:
     fig.suptitle(f"trench against angle and speed ({len(a)} runs)")
     files.append(os.path.join(out_dir, "ensemble_trench.png"))
     fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    fig, axs = subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     cap = np.asarray(res.soft_captured_mass, float)
     some = cap > 0  # (a failed run, NaN, is neither drawn nor counted as none captured)
     for ax, x, lab, c, clab in ((axs[0], v, "speed [km/s]", np.log10(m), "log10 mass [kg]"),
@@ -256,7 +254,6 @@ def plot(xs, res: Summary, out_dir) -> list[str]:
     fig.suptitle("captured debris (smooth capture weight x mass)")
     files.append(os.path.join(out_dir, "ensemble_capture.png"))
     fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
     return files
 
 

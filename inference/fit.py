@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxmpm import grazing as gz
+import jaxmpm
 from jaxmpm.constants import SI
 from jaxmpm.errors import ConfigError
 
@@ -81,7 +81,7 @@ class Transform(NamedTuple):
                            math.log(m / self.mass_scale)])
 
 
-def with_values(base: gz.ImpactParams, x) -> gz.ImpactParams:
+def with_values(base: jaxmpm.ImpactParams, x) -> jaxmpm.ImpactParams:
     """``base`` with angle, speed and mass replaced by ``x``."""
     x = jnp.asarray(x)
     return eqx.tree_at(lambda q: (q.angle, q.speed, q.mass), base,
@@ -89,21 +89,36 @@ def with_values(base: gz.ImpactParams, x) -> gz.ImpactParams:
                         x[2].astype(base.mass.dtype)))
 
 
-def as_vector(p: gz.ImpactParams) -> np.ndarray:
+def as_vector(p: jaxmpm.ImpactParams) -> np.ndarray:
     return np.asarray([float(p.angle), float(p.speed), float(p.mass)])
 
 
-def residual_fn(target: Target, cfg: gz.GrazingConfig, base: gz.ImpactParams,
-                weights: Weights = Weights(), forward_mode: bool = True):
-    """``x -> residuals`` of ``simulate`` at physical parameters ``x`` (angle, speed, mass).
+def as_mode(mode) -> jaxmpm.AbstractMode:
+    """A derivative mode of :func:`jaxmpm.simulate`: a mode object as given, or by name:
+    "forward" (:class:`jaxmpm.ForwardMode`) or "reverse" (:class:`jaxmpm.ReverseMode` with
+    the "sqrt" two-level checkpointing, so that memory does not grow with the steps)."""
+    if isinstance(mode, jaxmpm.AbstractMode):
+        return mode
+    if mode not in MODES:
+        raise ConfigError(f"mode = {mode!r} is invalid: must be one of {MODES} or a "
+                          "jaxmpm.ForwardMode() / jaxmpm.ReverseMode(...)")
+    return jaxmpm.ForwardMode() if mode == "forward" else jaxmpm.ReverseMode("sqrt")
 
-    For reverse mode (``forward_mode=False``) a configuration without checkpointing gets
-    the "sqrt" two-level scheme, so that memory does not grow with the number of steps."""
-    if not forward_mode and cfg.checkpoints is None:
-        cfg = dataclasses.replace(cfg, checkpoints="sqrt")
+
+def _mode_name(mode: jaxmpm.AbstractMode) -> str:
+    return "forward" if isinstance(mode, jaxmpm.ForwardMode) else "reverse"
+
+
+def residual_fn(target: Target, cfg: jaxmpm.GrazingConfig, base: jaxmpm.ImpactParams,
+                weights: Weights = Weights(), mode="forward"):
+    """``x -> residuals`` of ``simulate`` at physical parameters ``x`` (angle, speed, mass),
+    differentiated in ``mode`` (see :func:`as_mode`).  The control run is computed here,
+    once, before anything is traced."""
+    mode = as_mode(mode)
+    control = jaxmpm.control_run(cfg)
 
     def f(x):
-        out = gz.simulate(with_values(base, x), cfg, forward_mode=forward_mode)
+        out = jaxmpm.simulate(with_values(base, x), cfg, mode=mode, control=control)
         return outcome_residuals(out, cfg, target, weights)
 
     return f
@@ -114,9 +129,8 @@ def objective(target, cfg, base, transform: Transform, weights: Weights = Weight
     """``u -> loss`` with a ``custom_vjp`` that returns the gradient computed in ``mode``
     (see the module doc); jit it once.  ``free`` masks the parameters that are fitted: the
     others get a zero gradient, so that neither Adam nor L-BFGS moves them."""
-    if mode not in MODES:
-        raise ConfigError(f"mode = {mode!r} is invalid: must be one of {MODES}")
-    res = residual_fn(target, cfg, base, weights, forward_mode=(mode == "forward"))
+    mode = as_mode(mode)
+    res = residual_fn(target, cfg, base, weights, mode)
     mask = jnp.asarray(free, bool)
 
     def value(u):
@@ -124,7 +138,7 @@ def objective(target, cfg, base, transform: Transform, weights: Weights = Weight
         return jnp.sum(r * r)
 
     def value_and_grad(u):
-        if mode == "forward":
+        if isinstance(mode, jaxmpm.ForwardMode):
             # one jvp per parameter, vmapped, sharing one primal (what jacfwd does; a
             # jacfwd returning the value as aux would trace the simulation twice, and XLA
             # does not merge the two loops: 2x the time, measured)
@@ -148,7 +162,7 @@ def objective(target, cfg, base, transform: Transform, weights: Weights = Weight
 
 
 class FitResult(NamedTuple):
-    params: gz.ImpactParams  # best over the starts
+    params: jaxmpm.ImpactParams  # best over the starts
     loss: float
     history: list[dict]  # one per start: "x" (iters, 3), "loss", "grad" (w.r.t. x)
     best_start: int
@@ -227,7 +241,7 @@ class _Writer:
         self.f.close()
 
 
-def check_target(target: Target, cfg: gz.GrazingConfig) -> None:
+def check_target(target: Target, cfg: jaxmpm.GrazingConfig) -> None:
     """Refuse an empty target, and a trench target longer than the patch or shorter than two
     of its trench bins (it could never be matched, or not be resolved)."""
     if not isinstance(target, Target) or (target.trench is None and target.orbits is None):
@@ -240,7 +254,7 @@ def check_target(target: Target, cfg: gz.GrazingConfig) -> None:
             f"target {target.trench.name}: length {target.trench.extent() / 1e3:.0f} km does "
             f"not fit the patch (length = {cfg.length / 1e3:.0f} km): raise length, or scale "
             "the target (inference.scaled)")
-    edges, _ = gz.trench_bins(cfg)
+    edges, _ = jaxmpm.outcome.trench_bins(cfg)
     bin_size = float(edges[1] - edges[0])
     if not target.trench.extent() >= 2 * bin_size:
         raise ConfigError(
@@ -280,9 +294,9 @@ def perturbed_starts(x0, n: int, spread: float = 0.3, seed: int = 0,
     return out
 
 
-def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams | None = None,
+def fit(target: Target, cfg: jaxmpm.GrazingConfig, starts, *, base: jaxmpm.ImpactParams | None = None,
         steps: int = 30, optimizer: str = "adam", learning_rate: float | None = None,
-        clip: float | None = None, mode: str = "forward", weights: Weights = Weights(),
+        clip: float | None = None, mode="forward", weights: Weights = Weights(),
         tol: float = 0.0, free=NAMES, out: str | None = None,
         progress: bool = True) -> FitResult:
     """Fit angle, speed and mass to ``target``.
@@ -295,8 +309,8 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
         optimizer: "adam" (``learning_rate`` in the unbounded coordinates, default 0.1,
             and global-norm ``clip``, default 1) or "lbfgs" (its line search sets the
             step: ``learning_rate`` and ``clip`` must be left out).
-        mode: "forward" (jacfwd) or "reverse" (grad with the config's checkpointing, or
-            the "sqrt" two-level scheme where the config has none: bounded memory).
+        mode: "forward" (jacfwd), "reverse" (grad with the "sqrt" two-level checkpointing:
+            bounded memory), or a :class:`jaxmpm.ForwardMode` / :class:`jaxmpm.ReverseMode`.
         free: the parameters fitted (a subset of ``("angle", "speed", "mass")``); the
             others keep each start's values.
         out: HDF5 path written as the fit goes (see the README, "Fit files").
@@ -318,10 +332,10 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
         from jaxmpm.io import check_writable
 
         check_writable(out, "out")
-    if isinstance(starts, gz.ImpactParams) or all(
-            np.ndim(v) == 0 and not isinstance(v, gz.ImpactParams) for v in starts):
+    if isinstance(starts, jaxmpm.ImpactParams) or all(
+            np.ndim(v) == 0 and not isinstance(v, jaxmpm.ImpactParams) for v in starts):
         starts = [starts]  # one start: ImpactParams or (angle, speed, mass)
-    starts = [as_vector(s) if isinstance(s, gz.ImpactParams) else np.asarray(s, float)
+    starts = [as_vector(s) if isinstance(s, jaxmpm.ImpactParams) else np.asarray(s, float)
               for s in starts]
     for k, s in enumerate(starts):
         if s.shape != (3,):
@@ -332,11 +346,13 @@ def fit(target: Target, cfg: gz.GrazingConfig, starts, *, base: gz.ImpactParams 
     base = base if base is not None else cfg.nominal()
     tf = Transform(mass_scale=float(cfg.nominal_mass))
     us = [tf.unbounded(s) for s in starts]  # checks the bounds before compiling
+    mode = as_mode(mode)
     f = objective(target, cfg, base, tf, weights, mode, mask)
     vg, update = _compiled(f, opt := _optimizer(optimizer, steps=steps, **adam), optimizer)
     phys_jac = jax.jit(jax.jacfwd(tf.physical))
 
-    writer = _Writer(out, target, cfg, {"optimizer": optimizer, "mode": mode, **adam,
+    writer = _Writer(out, target, cfg, {"optimizer": optimizer, "mode": _mode_name(mode),
+                                        **adam,
                                         "steps": steps, "free": list(free)}) if out else None
     history, best = [], (np.inf, None, -1)
 

@@ -47,9 +47,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpm import grazing as gz
+import jaxmpm
 from jaxmpm import orbits
 from jaxmpm.constants import SI
+from jaxmpm.outcome import trench_threshold
 
 from .targets import OrbitTarget, Target, TrenchTarget
 
@@ -70,20 +71,15 @@ class Profiles(NamedTuple):
     bin: float  # bin size [m]
 
 
-def threshold(cfg: gz.GrazingConfig) -> float:
-    """The depth counted as trench [m] (as ``simulate``'s hard width and length)."""
-    return float(cfg.trench_threshold or 0.5 * gz.patch(cfg).top_sub)
-
-
 def _smoothstep(t):
     t = jnp.clip(t, 0.0, 1.0)
     return t * t * (3.0 - 2.0 * t)
 
 
-def profiles(trench, cfg: gz.GrazingConfig) -> Profiles:
+def profiles(trench, cfg: jaxmpm.GrazingConfig) -> Profiles:
     """Soft width and depth profiles of ``simulate(...).trench`` (see the module doc)."""
-    thr = threshold(cfg)
-    s_edges, _ = gz.trench_bins(cfg)
+    thr = trench_threshold(cfg)
+    s_edges, _ = jaxmpm.outcome.trench_bins(cfg)
     bin_size = float(s_edges[1] - s_edges[0])
     d = trench.smooth_depth
     width = jnp.sum(_smoothstep(d / (2 * thr)), axis=-1) * bin_size
@@ -161,7 +157,7 @@ def orbit_residuals(r, v, weight, mass, target: OrbitTarget) -> jax.Array:
                             _log_ratio(total, target.mass)[None]])
 
 
-def outcome_residuals(outcome, cfg: gz.GrazingConfig, target: Target,
+def outcome_residuals(outcome, cfg: jaxmpm.GrazingConfig, target: Target,
                       weights: Weights = Weights()) -> jax.Array:
     """All residuals of ``simulate(params, cfg)`` against ``target``."""
     parts = []
@@ -177,7 +173,7 @@ def outcome_residuals(outcome, cfg: gz.GrazingConfig, target: Target,
     return jnp.concatenate(parts)
 
 
-def loss(outcome, cfg: gz.GrazingConfig, target: Target, weights: Weights = Weights()):
+def loss(outcome, cfg: jaxmpm.GrazingConfig, target: Target, weights: Weights = Weights()):
     """``sum(r**2)`` of :func:`outcome_residuals`."""
     r = outcome_residuals(outcome, cfg, target, weights)
     return jnp.sum(r * r)

@@ -41,13 +41,13 @@ def run(args) -> None:
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     import inference as inf
+    import jaxmpm
     from inference.ensemble import write
-    from jaxmpm import grazing as gz
 
-    cfg = (gz.GrazingConfig(length=600e3, width=300e3, spacing=30e3, impactor_particles=33,
+    cfg = (jaxmpm.GrazingConfig().replace(length=600e3, width=300e3, spacing=30e3, impactor_particles=33,
                             layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)),
                             mpm_duration=15.0, t_end=3000.0, height=400e3, zone_radius=60e3,
-                            dtype="float64") if args.small else gz.GrazingConfig())
+                            dtype="float64") if args.small else jaxmpm.GrazingConfig())
     base = cfg.nominal()
     xs = inf.grid(np.radians(np.linspace(10, 60, args.members)), [10e3], [cfg.nominal_mass])
     devices = jax.devices()  # global: every process's devices
@@ -61,7 +61,7 @@ def run(args) -> None:
     mine = [k for k, d in enumerate(devices) if d.process_index == jax.process_index()]
     local = np.concatenate([xs[k * per:(k + 1) * per] for k in mine])
     batch = jax.make_array_from_process_local_data(sh, local, xs.shape)
-    f = jax.jit(jax.vmap(lambda x: inf.summary(gz.simulate(inf.with_values(base, x), cfg))),
+    f = jax.jit(jax.vmap(lambda x: inf.summary(jaxmpm.simulate(inf.with_values(base, x), cfg))),
                 out_shardings=sh)
     res = multihost_utils.process_allgather(f(batch), tiled=True)
     res = jax.tree.map(lambda a: np.asarray(a)[:n], res)

@@ -1,4 +1,4 @@
-"""Fit material constants and layer thicknesses (:class:`jaxmpm.grazing.Properties`) to a
+"""Fit material constants and layer thicknesses (:class:`jaxmpm.Properties`) to a
 target, by reverse mode: the many-parameter fits that reverse mode with checkpointing is for.
 
 Each fitted entry is positive and searched as ``v = v0 exp(u)`` from its starting value
@@ -11,14 +11,13 @@ computed (``out=``; the layout of a fit file, ``kind = "fit-properties"``, one s
 
 from __future__ import annotations
 
-import dataclasses
 from typing import NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpm import grazing as gz
+import jaxmpm
 from jaxmpm.errors import ConfigError
 from jaxmpm.io import check_writable
 
@@ -44,21 +43,21 @@ FIELDS = {"youngs_modulus": ("elastic", "Pa"), "density": ("elastic", "kg/m^3"),
 
 
 class PropertyFit(NamedTuple):
-    properties: gz.Properties  # the best iteration's
+    properties: jaxmpm.Properties  # the best iteration's
     loss: float
     names: tuple[str, ...]  # "field:material" (or "layers:layer") of each fitted value
     values: np.ndarray  # the best iteration's fitted values, in the order of names
     history: dict  # "x" (iters, k) values, "loss", "grad" (w.r.t. the values)
 
 
-def _index(cfg: gz.GrazingConfig, field: str, which: str) -> int:
+def _index(cfg: jaxmpm.GrazingConfig, field: str, which: str) -> int:
     if field not in FIELDS:
         raise ConfigError(f"property field = {field!r} is invalid: must be one of "
                           f"{tuple(FIELDS)}")
     if field == "layers":
         names = tuple(n for n, _ in cfg.layers)
     else:
-        names = gz.material_names(cfg)
+        names = jaxmpm.impact.material_names(cfg)
     if which not in names:
         raise ConfigError(f"{field} of {which!r} is invalid: must be one of {names}")
     if names.count(which) > 1:
@@ -74,9 +73,9 @@ def _index(cfg: gz.GrazingConfig, field: str, which: str) -> int:
     return names.index(which)
 
 
-def entries(cfg: gz.GrazingConfig, free):
+def entries(cfg: jaxmpm.GrazingConfig, free):
     """``free`` as a tuple of ``(field, name)`` pairs and their ``(field, index)`` entries in
-    :class:`~jaxmpm.grazing.Properties`; refuses unknown, ambiguous or repeated entries."""
+    :class:`~jaxmpm.Properties`; refuses unknown, ambiguous or repeated entries."""
     if isinstance(free, tuple) and len(free) == 2 and all(isinstance(a, str) for a in free):
         free = [free]  # one (field, name) pair
     free = tuple(tuple(f) for f in free)
@@ -96,7 +95,7 @@ def _getter(field):
     return lambda q: getattr(q if group is None else getattr(q, group), field)
 
 
-def with_entries(props: gz.Properties, free, values) -> gz.Properties:
+def with_entries(props: jaxmpm.Properties, free, values) -> jaxmpm.Properties:
     """``props`` with the entries ``free`` (``(field, index)`` pairs) set to ``values``."""
     for (field, i), v in zip(free, values):
         get = _getter(field)
@@ -104,11 +103,11 @@ def with_entries(props: gz.Properties, free, values) -> gz.Properties:
     return props
 
 
-def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParams,
-                   free, *, start: gz.Properties | None = None, steps: int = 30,
+def fit_properties(target: Target, cfg: jaxmpm.GrazingConfig, params: jaxmpm.ImpactParams,
+                   free, *, start: jaxmpm.Properties | None = None, steps: int = 30,
                    learning_rate: float = 0.05, clip: float = 1.0,
                    weights: Weights = Weights(), tol: float = 0.0, out: str | None = None,
-                   progress: bool = True) -> PropertyFit:
+                   progress: bool = True, checkpoints="sqrt") -> PropertyFit:
     """Fit the entries ``free`` of the properties to ``target`` at impact ``params``.
 
     Args:
@@ -118,6 +117,8 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
         start: the starting properties (default the configuration's, :func:`properties`).
         learning_rate: Adam's, in the log of each value (0.05: steps of about 5 %).
         out: HDF5 path written as the fit goes.
+        checkpoints: the MPM loop's checkpointing in reverse mode (:class:`jaxmpm.ReverseMode`;
+            default the bounded-memory "sqrt").
     """
     if not (isinstance(steps, int) and steps >= 1):
         raise ConfigError(f"steps = {steps!r} is invalid: must be an integer >= 1")
@@ -130,22 +131,21 @@ def fit_properties(target: Target, cfg: gz.GrazingConfig, params: gz.ImpactParam
     check_target(target, cfg)
     if out:
         check_writable(out, "out")
-    start = start if start is not None else gz.properties(cfg)
-    gz.check_properties(cfg, start)
+    start = start if start is not None else jaxmpm.properties(cfg)
+    jaxmpm.impact.check_properties(cfg, start)
     v0 = np.array([float(_getter(f)(start)[i]) for f, i in idx])
     ok = np.isfinite(v0) & (v0 > 0)
     if not np.all(ok):
         bad = int(np.argmin(ok))
         raise ConfigError(f"start {free[bad][0]} of {free[bad][1]!r} = {v0[bad]!r} is invalid: "
                           "must be finite and > 0 (values are fitted in their logarithm)")
-    if cfg.checkpoints is None:
-        cfg = dataclasses.replace(cfg, checkpoints="sqrt")
+    mode = jaxmpm.ReverseMode(checkpoints)
     names = tuple(f"{f}:{w}" for f, w in free)
     units = tuple(FIELDS[f][1] for f, _ in free)
 
     def value(u):
         q = with_entries(start, idx, jnp.asarray(v0) * jnp.exp(u))
-        return loss(gz.simulate(params, cfg, properties=q), cfg, target, weights)
+        return loss(jaxmpm.simulate(params, cfg, mode=mode, properties=q), cfg, target, weights)
 
     opt = _optimizer("adam", learning_rate, clip, steps)
     vg, update = _compiled(value, opt, "adam")

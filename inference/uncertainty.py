@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpm import grazing as gz
+import jaxmpm
 from jaxmpm.errors import ConfigError
 
 from .ensemble import base_params, sharded_map
@@ -110,7 +110,7 @@ def gauss_newton(jac: np.ndarray, sigma: float = 1.0, rcond: float = 1e-10) -> n
     return cov
 
 
-def laplace(target: Target, cfg: gz.GrazingConfig, x, *, base: gz.ImpactParams | None = None,
+def laplace(target: Target, cfg: jaxmpm.GrazingConfig, x, *, base: jaxmpm.ImpactParams | None = None,
             weights: Weights = Weights(), sigma: float = 0.05, free=NAMES) -> Laplace:
     """Laplace covariance at ``x`` = (angle [rad], speed [m/s], mass [kg]) (the optimum of a
     fit) from the forward-mode Jacobian of the residuals, over the parameters ``free`` (the
@@ -146,10 +146,10 @@ def laplace(target: Target, cfg: gz.GrazingConfig, x, *, base: gz.ImpactParams |
 
 
 @functools.lru_cache(maxsize=8)
-def _jacobian_fn(cfg: gz.GrazingConfig, base: _ByValue, weights: Weights, target: _ByValue):
+def _jacobian_fn(cfg: jaxmpm.GrazingConfig, base: _ByValue, weights: Weights, target: _ByValue):
     """The jitted forward-mode Jacobian of the residuals in (angle, speed, ln mass), one per
     configuration, impact and target (a second covariance there does not compile again)."""
-    res = residual_fn(target.tree, cfg, base.tree, weights, forward_mode=True)
+    res = residual_fn(target.tree, cfg, base.tree, weights, "forward")
     # x = (a, v, exp(l))
     return jax.jit(jax.jacfwd(lambda y: res(jnp.stack([y[0], y[1], jnp.exp(y[2])]))))
 
@@ -162,14 +162,14 @@ class Slice(NamedTuple):
 
 
 @functools.lru_cache(maxsize=8)
-def _slice_member(cfg: gz.GrazingConfig, density: float, azimuth: float, weights: Weights,
+def _slice_member(cfg: jaxmpm.GrazingConfig, density: float, azimuth: float, weights: Weights,
                   target: _ByValue):
     """``x -> loss`` for one configuration and target (one function object for each, so
     that a second slice with the same batch shape does not compile again)."""
     base = base_params(cfg, density, azimuth)
 
     def f(p):
-        r = outcome_residuals(gz.simulate(with_values(base, p), cfg), cfg, target.tree, weights)
+        r = outcome_residuals(jaxmpm.simulate(with_values(base, p), cfg), cfg, target.tree, weights)
         return jnp.sum(r * r)
 
     return f
@@ -185,8 +185,8 @@ def slice_axes(free=NAMES) -> tuple[int, int]:
     return tuple(sorted(idx if len(idx) == 2 else [idx[0], 1 if idx[0] != 1 else 2]))
 
 
-def landscape(target: Target, cfg: gz.GrazingConfig, x, *, axes=(1, 2), spans=(0.2, 0.5),
-              n: int = 5, base: gz.ImpactParams | None = None,
+def landscape(target: Target, cfg: jaxmpm.GrazingConfig, x, *, axes=(1, 2), spans=(0.2, 0.5),
+              n: int = 5, base: jaxmpm.ImpactParams | None = None,
               weights: Weights = Weights(), devices=None) -> Slice:
     """The loss on an ``n x n`` grid about ``x`` in two parameters (relative ``spans``;
     the angle span is relative too, and angles are clipped to (0, 90] deg), run as one
@@ -215,15 +215,13 @@ def landscape(target: Target, cfg: gz.GrazingConfig, x, *, axes=(1, 2), spans=(0
 
 
 def plot_slice(sl: Slice, path: str, truth=None):
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from jaxmpm.plot import subplots
 
     scale = {0: (math.degrees(1), "angle [deg]"), 1: (1e-3, "speed [km/s]"),
              2: (1.0, "mass [kg]")}
     (s0, l0), (s1, l1) = scale[sl.axes[0]], scale[sl.axes[1]]
-    fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    fig, ax = subplots(figsize=(6, 5), constrained_layout=True)
     cs = ax.contourf(sl.values[0] * s0, sl.values[1] * s1, np.log10(sl.loss.T + 1e-30), 20,
                      cmap="viridis")
     fig.colorbar(cs, ax=ax, label="log10 loss")
@@ -238,5 +236,4 @@ def plot_slice(sl: Slice, path: str, truth=None):
         ax.set_yscale("log")
     ax.legend()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

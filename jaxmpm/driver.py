@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 
 from . import __version__
 from .io import RunWriter
-from .loop import trajectory
+from .loops import trajectory
 from .mpm import MPM, diagnostics, step
 from .scenarios import Setup
 
@@ -115,10 +115,10 @@ def run_orbits(setup, out: str | None = None, scenario: str = "orbits", progress
     Every chunk is written (and flushed) as soon as it is done.  Returns the outcome arrays
     and the fragment list.
     """
-    from .capture import CAPTURED, CLASSES, capture_weight, classify, fragments
     from .gravity import FATES, fly
+    from .gravity.capture import CAPTURED, CLASSES, capture_weight, classify, fragments
+    from .gravity.orbits import elements
     from .io import OrbitWriter
-    from .orbits import elements
 
     g, crit = setup.gravity, setup.criteria
     mu = float(g.mu)
@@ -173,26 +173,27 @@ def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
 
     With ``resume=True`` an interrupted file is continued from its checkpoint; the result
     is the same as an uninterrupted run's (same chunks, same compiled steps).
-    Returns ``(outcome, fragments)``: a :class:`jaxmpm.grazing.Outcome` (its ``budget`` is in
+    Returns ``(outcome, fragments)``: a :class:`jaxmpm.Outcome` (its ``budget`` is in
     the file) and the captured fragments.
     """
-    from . import grazing as gz
-    from .capture import CAPTURED, fragments
+    from .gravity.capture import CAPTURED, fragments
+    from .impact import FREE, Coupled, budget, initial, n_steps
     from .io import GrazingWriter
+    from .mpm import Autodiff
+    from .outcome import control_run
+    from .scenarios.base import chunk_schedule
+    from .simulate import Outcome, ReverseMode, mpm_phase, outcome
 
     cfg = setup.cfg
-    start = eqx.filter_jit(gz.initial)(setup.params, cfg)  # compiled as inside simulate
-    model = gz.model_for(cfg)
-    from .scenarios.base import chunk_schedule
-
-    n = gz.n_steps(cfg)
+    start = eqx.filter_jit(initial)(setup.params, cfg)  # compiled as inside simulate
+    mode = ReverseMode(rule=Autodiff())  # the primal: every rule computes the same step
+    n = n_steps(cfg)
     sizes = chunk_schedule(n, setup.frames)
-    step_fn = lambda c: gz.coupled_step(model, c)  # noqa: E731
     chunks = {}
 
     def chunk(k):
         if k not in chunks:
-            chunks[k] = eqx.filter_jit(trajectory(step_fn, k, gz.budget))
+            chunks[k] = eqx.filter_jit(lambda c: mpm_phase(cfg, c, mode, steps=k))
         return chunks[k]
 
     c, done = start.coupled, 0
@@ -202,12 +203,14 @@ def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
         p = c.state.particles
         parts = eqx.tree_at(lambda q: [getattr(q, k) for k in GrazingWriter.CHECKPOINT], p,
                             [jnp.asarray(g[k][:]) for k in GrazingWriter.CHECKPOINT])
-        c = gz.Coupled(type(c.state)(parts, jnp.asarray(g["time"][()]),
+        c = Coupled(type(c.state)(parts, jnp.asarray(g["time"][()]),
                                      jnp.asarray(g["step"][()])), jnp.asarray(g["phase"][:]))
         done = int(writer.f.attrs["steps_done"])
     elif out:
-        writer = GrazingWriter(out, setup, scenario, __version__, model, start, n)
-        writer.append_chunk({k: np.asarray(v)[None] for k, v in gz.budget(c).items()}, c, 0)
+        from .impact import model_for
+
+        writer = GrazingWriter(out, setup, scenario, __version__, model_for(cfg), start, n)
+        writer.append_chunk({k: np.asarray(v)[None] for k, v in budget(c).items()}, c, 0)
     else:
         writer = None
     with _Status(writer):
@@ -221,14 +224,14 @@ def run_grazing(setup, out: str | None = None, scenario: str = "grazing-mars",
                 bar.update(k)
         if progress:
             print(f"{scenario}: trench (with a control run of the patch alone) and the free "
-                  f"flight of {int(np.sum(np.asarray(c.phase) == gz.FREE))} particles to "
-                  f"t = {cfg.t_end:.6g} s ...", file=sys.stderr)
-        tr = eqx.filter_jit(gz.trench)(cfg, c, start.n_patch)
-        ej = eqx.filter_jit(gz.ejecta)(cfg, start, c, gz.gravity_for(cfg))
+                  f"flight of {int(np.sum(np.asarray(c.phase) == FREE))} particles to "
+                  f"t = {cfg.flight.t_end:.6g} s ...", file=sys.stderr)
+        control = control_run(cfg)
+        tr, ej = eqx.filter_jit(outcome)(cfg, start, c, control)
         cap = np.asarray(ej.klass) == CAPTURED
         mass = np.asarray(c.state.particles.mass)
-        frags = fragments(np.asarray(ej.r)[cap], np.asarray(ej.v)[cap], mass[cap], cfg.spacing)
+        frags = fragments(np.asarray(ej.r)[cap], np.asarray(ej.v)[cap], mass[cap], cfg.discretisation.spacing)
         if writer:
-            writer.write_outcome(tr, ej, frags, cfg.spacing)
-    return gz.Outcome(trench=tr, ejecta=ej, budget=None, final=c,
+            writer.write_outcome(tr, ej, frags, cfg.discretisation.spacing)
+    return Outcome(trench=tr, ejecta=ej, budget=None, final=c,
                       entry_time=start.entry_time), frags

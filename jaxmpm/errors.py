@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import jax
+import numpy as np
+
 
 class ConfigError(ValueError):
     """Bad input, found before anything compiles.
@@ -18,3 +21,12 @@ def require(condition: bool, name: str, value, valid: str) -> None:
     """
     if not condition:
         raise ConfigError(f"{name} = {value!r} is invalid: must be {valid}")
+
+
+def concrete(x):
+    """The NumPy value of ``x``, or None while it is traced (the value is then checked in
+    the run, with ``equinox.error_if``)."""
+    try:
+        return np.asarray(x)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None

@@ -19,17 +19,17 @@ import jax.numpy as jnp
 import numpy as np
 import matplotlib.pyplot as plt
 import jaxmpm
-from jaxmpm import grazing as gz
+import jaxmpm
 
 SMALL = os.environ.get("JAXMPM_NOTEBOOK_SMALL") == "1"
 if SMALL:  # 600 patch particles, 40 s of MPM (what the test suite runs)
-    cfg = gz.GrazingConfig(length=600e3, width=300e3, spacing=30e3, impactor_particles=33,
+    cfg = jaxmpm.GrazingConfig().replace(length=600e3, width=300e3, spacing=30e3, impactor_particles=33,
                            layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)),
                            mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3,
                            dtype="float64")
 else:  # the seed's scale: about 12,000 particles, 10 min of MPM, a Phobos month of orbits
-    cfg = gz.GrazingConfig()
-print("patch particles:", len(gz.patch(cfg).x), " MPM steps:", gz.n_steps(cfg))'''
+    cfg = jaxmpm.GrazingConfig()
+print("patch particles:", len(jaxmpm.impact.patch(cfg).x), " MPM steps:", jaxmpm.impact.n_steps(cfg))'''
 
 EXPLORE = [
     ("md", """# 01 · Explore a grazing impact
@@ -40,7 +40,7 @@ topsoil / ice / soil patch (MPM, Drucker-Prager strength), and the free flight o
 (point mass + J2) to the end time, with classification. Set `JAXMPM_NOTEBOOK_SMALL=1` for a
 one-minute version."""),
     ("code", SETUP),
-    ("code", """params = gz.impact_params(math.radians(10.0), 10e3, cfg.nominal_mass)  # angle, speed, mass
+    ("code", """params = jaxmpm.impact_params(math.radians(10.0), 10e3, cfg.nominal_mass)  # angle, speed, mass
 run = jax.jit(lambda p: jaxmpm.simulate(p, cfg))
 t0 = time.perf_counter()
 out = jax.block_until_ready(run(params))
@@ -74,14 +74,14 @@ A vertical impact digs a round crater, a 10° impact an elongated one (Gault & W
 1978): the depth-weighted elongation, one `vmap` over two angles."""),
     ("code", """angles = jnp.radians(jnp.asarray([10.0, 90.0]))
 batch = jax.tree.map(lambda *x: jnp.stack(x),
-                     *[gz.impact_params(float(a), 10e3, cfg.nominal_mass) for a in angles])
+                     *[jaxmpm.impact_params(float(a), 10e3, cfg.nominal_mass) for a in angles])
 trs = jax.jit(jax.vmap(lambda p: jaxmpm.simulate(p, cfg).trench))(batch)
-el = jax.vmap(gz.elongation)(trs.depth, trs.s_centres, trs.w_centres)
+el = jax.vmap(jaxmpm.outcome.elongation)(trs.depth, trs.s_centres, trs.w_centres)
 for a, e in zip((10, 90), el):
     print(f"{a:3d} deg: elongation {float(e):.2f}")"""),
     ("md", "## Debris orbits"),
     ("code", """from jaxmpm import orbits
-from jaxmpm.capture import CAPTURED, fragments, moon_table
+from jaxmpm.gravity.capture import CAPTURED, fragments, moon_table
 e = out.ejecta
 print(f"captured {float(e.captured_mass):.3g} kg, escaped {float(e.escaped_mass):.3g} kg, "
       f"re-impacted {float(e.reimpacted_mass):.3g} kg, on the grid {float(e.grid_mass):.3g} kg")
@@ -93,7 +93,7 @@ ax.plot([9376, 23458], [0.0151, 0.0002], "r*", ms=12, label="Phobos, Deimos")
 ax.set(xlabel="a [km]", ylabel="e", xscale="log"); ax.legend(); plt.show()
 cap = np.asarray(e.klass) == CAPTURED
 mass = np.asarray(out.final.state.particles.mass)
-print(moon_table(fragments(np.asarray(e.r)[cap], np.asarray(e.v)[cap], mass[cap], cfg.spacing)))"""),
+print(moon_table(fragments(np.asarray(e.r)[cap], np.asarray(e.v)[cap], mass[cap], cfg.discretisation.spacing)))"""),
 ]
 
 ENSEMBLE = [

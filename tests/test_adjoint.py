@@ -1,4 +1,4 @@
-"""The hand-written adjoint of the MPM step (``MPM(vjp="fused")``, jaxmpm.adjoint) gives the
+"""The hand-written adjoint of the MPM step (``MPM(rule=jaxmpm.mpm.FusedAdjoint())``, jaxmpm.adjoint) gives the
 same gradient as JAX's own reverse mode through the same step.
 
 The state is the reduced grazing impact a few steps after contact (impactor in the patch,
@@ -19,15 +19,16 @@ import numpy as np
 import pytest
 from test_forward import FIELDS, _active_only, _close, _fn, _primals, into_impact
 
+import jaxmpm
 from jaxmpm import mpm as M
-from jaxmpm.grid import hessian_pairs
+from jaxmpm.mpm._shape import hessian_pairs
 
 
 @pytest.fixture(scope="module")
 def case():
     model, state, on = into_impact()
     p = state.particles
-    fused = dataclasses.replace(model, vjp="fused")
+    fused = dataclasses.replace(model, rule=jaxmpm.mpm.FusedAdjoint())
     rng = np.random.default_rng(1)
     weights = tuple(jnp.asarray(rng.standard_normal(getattr(p, f).shape)
                                 / (float(jnp.std(getattr(p, f))) + 1.0)) for f in FIELDS)
@@ -66,11 +67,11 @@ def test_fused_vjp_gives_model_parameter_gradients(case):
     arrays, static = eqx.partition(model, eqx.is_inexact_array)
 
     def loss(ar, rule):
-        m = dataclasses.replace(eqx.combine(ar, static), vjp=rule)
+        m = dataclasses.replace(eqx.combine(ar, static), rule=rule)
         return _loss(m, state, on, w, 2)(x0)
 
-    ga = jax.jit(jax.grad(lambda a: loss(a, "autodiff")))(arrays)
-    gf = jax.jit(jax.grad(lambda a: loss(a, "fused")))(arrays)
+    ga = jax.jit(jax.grad(lambda a: loss(a, jaxmpm.mpm.Autodiff())))(arrays)
+    gf = jax.jit(jax.grad(lambda a: loss(a, jaxmpm.mpm.FusedAdjoint())))(arrays)
     leaves = jax.tree_util.tree_leaves_with_path(ga)
     assert len(leaves) >= 8
     for (path, a), b in zip(leaves, jax.tree.leaves(gf)):
@@ -110,7 +111,7 @@ def test_fused_vjp_primal_is_the_step(case):
 def test_the_check_can_fail(case, monkeypatch):
     """Without the shape functions' second derivatives the gradient is wrong, and the
     comparison above sees it."""
-    import jaxmpm.adjoint as A
+    import jaxmpm.mpm.rules._adjoint as A
 
     model, fused, state, on, w = case
     x0 = _primals(state)
@@ -124,12 +125,10 @@ def test_the_check_can_fail(case, monkeypatch):
 
 def test_fused_vjp_is_musl_and_reverse_only(case):
     model, fused, state, on, _ = case
-    with pytest.raises(ValueError, match="vjp"):
-        dataclasses.replace(model, vjp="fused", scheme="usf")
-    with pytest.raises(ValueError, match="vjp"):
-        dataclasses.replace(model, vjp="backward")
-    with pytest.raises(ValueError, match="not both 'fused'"):
-        dataclasses.replace(model, vjp="fused", jvp="fused")
+    with pytest.raises(ValueError, match="FusedAdjoint"):
+        dataclasses.replace(model, rule=jaxmpm.mpm.FusedAdjoint(), scheme="usf")
+    with pytest.raises(ValueError, match="rule"):
+        dataclasses.replace(model, rule="fused")
     x0 = _primals(state)
     with pytest.raises(TypeError, match="custom_vjp"):
         jax.jvp(_fn(fused, state, on), (x0,), (x0,))

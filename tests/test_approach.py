@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import jaxmpm
-from jaxmpm import approach as A
+from jaxmpm import gravity as A
 from jaxmpm.constants import SI
 
 R = SI["mars_radius"]
@@ -46,7 +46,7 @@ def test_zone_entry_is_exact(run):
     ap = run(imp)
     site = R * np.asarray(A.local_frame(imp.latitude, imp.longitude)[0])
     d = np.linalg.norm(np.asarray(ap.entry_r) - site)
-    r_i = float(A.impactor_radius(imp.mass, imp.density))
+    r_i = float(A.impactor_radius(imp.params.mass, imp.params.density))
     np.testing.assert_allclose(d, ZONE + r_i, rtol=1e-10)
     assert float(ap.start_time) < float(ap.entry_time) < 0.0
 
@@ -55,9 +55,10 @@ def test_entry_state_gradients_match_central_differences():
     base = jnp.asarray([np.radians(15.0), 10e3, 1.78e18])
 
     def entry(p, adjoint=None):
-        imp = A.Impactor(angle=p[0], speed=p[1], azimuth=jnp.asarray(np.radians(100.0)),
-                         mass=p[2], density=jnp.asarray(3000.0), latitude=jnp.asarray(-0.24),
-                         longitude=jnp.asarray(-1.03))
+        imp = A.Impactor(params=A.ImpactParams(angle=p[0], speed=p[1], mass=p[2],
+                                               density=jnp.asarray(3000.0),
+                                               azimuth=jnp.asarray(np.radians(100.0))),
+                         latitude=jnp.asarray(-0.24), longitude=jnp.asarray(-1.03))
         ap = A.approach(imp, start_distance=START, zone_radius=ZONE, adjoint=adjoint)
         return jnp.concatenate([ap.entry_r / 1e6, ap.entry_v / 1e3, ap.entry_time[None] / 1e3])
 
@@ -96,9 +97,9 @@ def test_quantities_are_accepted():
     import astropy.units as u
 
     imp = A.impactor(15 * u.deg, 10 * u.km / u.s, 1.78e18 * u.kg, 3 * u.g / u.cm**3)
-    np.testing.assert_allclose(float(imp.angle), np.radians(15.0))
-    np.testing.assert_allclose(float(imp.density), 3000.0)
+    np.testing.assert_allclose(float(imp.params.angle), np.radians(15.0))
+    np.testing.assert_allclose(float(imp.params.density), 3000.0)
     # the radius from mass and density: a 52 km rocky body for 1.78e18 kg at 3000 kg/m^3
-    np.testing.assert_allclose(float(A.impactor_radius(imp.mass, imp.density)), 52.1e3, rtol=2e-3)
+    np.testing.assert_allclose(float(A.impactor_radius(imp.params.mass, imp.params.density)), 52.1e3, rtol=2e-3)
     with pytest.raises(jaxmpm.ConfigError, match="speed"):
         A.impactor(15 * u.deg, 10 * u.kg, 1e18, 3000.0)

@@ -11,7 +11,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import jaxmpm
-from jaxmpm.boundary import BoxWalls, ReflectingSphere, project
+from jaxmpm.mpm import BoxWalls, ReflectingSphere
+from jaxmpm.mpm._boundary import project
 
 EPS = np.finfo(np.float64).eps
 # No values near the subnormal range: XLA on the CPU flushes subnormals to zero.

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpm import capture as C
+from jaxmpm.gravity import capture as C
 from jaxmpm import gravity as G
 from jaxmpm import orbits as O
 from jaxmpm.constants import SI

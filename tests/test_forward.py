@@ -1,4 +1,4 @@
-"""The fused forward-mode rule of the MPM step (``MPM(jvp="fused")``, jaxmpm.forward) gives
+"""The fused forward-mode rule of the MPM step (``MPM(rule=jaxmpm.mpm.FusedForward())``, jaxmpm.forward) gives
 the same derivative as JAX's own forward mode through the same step.
 
 The state is the reduced grazing impact a few steps after contact (impactor in the patch,
@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from test_grazing import CFG
 
-from jaxmpm import grazing as gz
+import jaxmpm
 from jaxmpm import mpm as M
-from jaxmpm.loop import repeated
+from jaxmpm.loops import repeated
 
 FIELDS = ("x", "v", "mass", "volume", "stress")
 
@@ -27,12 +27,12 @@ FIELDS = ("x", "v", "mass", "volume", "stress")
 def into_impact():
     """The reduced impact 40 steps in (contact and yield), its model, and an active mask
     with every 7th particle inactive (as if off the grid), so that the mask is exercised."""
-    start = gz.initial(CFG.nominal(), CFG)
-    model = gz.model_for(CFG)
-    c = jax.jit(repeated(lambda c: gz.coupled_step(model, c), 40))(start.coupled)
+    start = jaxmpm.impact.initial(CFG.nominal(), CFG)
+    model = jaxmpm.impact.model_for(CFG)
+    c = jax.jit(repeated(lambda c: jaxmpm.impact.coupled_step(model, c), 40))(start.coupled)
     p = c.state.particles
-    on = model.grid.contains(p.x) & (c.phase != gz.LANDED) & (jnp.arange(p.x.shape[0]) % 7 > 0)
-    assert gz.n_steps(CFG) > 40
+    on = model.grid.contains(p.x) & (c.phase != jaxmpm.impact.LANDED) & (jnp.arange(p.x.shape[0]) % 7 > 0)
+    assert jaxmpm.impact.n_steps(CFG) > 40
     return model, c.state, on
 
 
@@ -40,7 +40,7 @@ def into_impact():
 def case():
     model, state, on = into_impact()
     p = state.particles
-    fused = dataclasses.replace(model, jvp="fused")
+    fused = dataclasses.replace(model, rule=jaxmpm.mpm.FusedForward())
     rng = np.random.default_rng(0)
     scale = {f: float(jnp.std(getattr(p, f))) + 1.0 for f in FIELDS}
     tangents = [tuple(jnp.asarray(1e-3 * scale[f] * rng.standard_normal(getattr(p, f).shape))
@@ -136,11 +136,11 @@ def test_fused_primal_is_the_step(case):
 
 
 def test_fused_rule_is_musl_only():
-    model = gz.model_for(CFG)
-    with pytest.raises(ValueError, match="jvp"):
-        dataclasses.replace(model, jvp="fused", scheme="usf")
-    with pytest.raises(ValueError, match="jvp"):
-        dataclasses.replace(model, jvp="reverse")
+    model = jaxmpm.impact.model_for(CFG)
+    with pytest.raises(ValueError, match="FusedForward"):
+        dataclasses.replace(model, rule=jaxmpm.mpm.FusedForward(), scheme="usf")
+    with pytest.raises(ValueError, match="rule"):
+        dataclasses.replace(model, rule="reverse")
 
 
 def test_fused_rule_hands_model_parameter_tangents_to_autodiff(case):
@@ -150,11 +150,11 @@ def test_fused_rule_hands_model_parameter_tangents_to_autodiff(case):
     import equinox as eqx
 
     model, fused, state, on, _ = case
-    E = model.materials.youngs_modulus
+    E = model.materials.elastic.youngs_modulus
 
     def f(m0):
         def g(E, v):
-            m = eqx.tree_at(lambda q: q.materials.youngs_modulus, m0, E)
+            m = eqx.tree_at(lambda q: q.materials.elastic.youngs_modulus, m0, E)
             s = eqx.tree_at(lambda q: q.particles.v, state, v)
             # two steps: E enters the stress at once and the positions a step later
             s = repeated(lambda s: M.step(m, s, active=on), 2)(s)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpm import capture
+from jaxmpm.gravity import capture
 from jaxmpm import gravity as G
 from jaxmpm import orbits as O
 from jaxmpm.constants import SI
@@ -113,15 +113,15 @@ def test_kdk_uses_the_same_force_model_with_j2():
 def test_point_mass_gravity_jvp_is_finite_in_float32_at_planetary_scale():
     """The MPM body force's tangent in float32 (forward-mode fits at seed scale): written
     as r / |r|^3 its JVP squared |r|^3 ~ 1e20 and overflowed to NaN for free particles."""
-    from jaxmpm.forces import PointMassGravity
+    from jaxmpm.mpm import PointMassGravity
 
     R = SI["mars_radius"]
     g32 = PointMassGravity(jnp.asarray([0.0, 0.0, -R]), SI["mars_gm"], jnp.float32)
     g64 = PointMassGravity(jnp.asarray([0.0, 0.0, -R]), SI["mars_gm"], jnp.float64)
     x = jnp.asarray([[3.3e6, -4.6e5, 7.4e5], [1e5, 2e5, 1.5e6]])
     dx = jnp.asarray([[1e9, -3e8, 2e9], [5e8, 1e9, -1e9]])  # large tangents (per radian)
-    a32, t32 = jax.jvp(g32, (x.astype(jnp.float32),), (dx.astype(jnp.float32),))
-    a64, t64 = jax.jvp(g64, (x,), (dx,))
+    a32, t32 = jax.jvp(g32.acceleration, (x.astype(jnp.float32),), (dx.astype(jnp.float32),))
+    a64, t64 = jax.jvp(g64.acceleration, (x,), (dx,))
     assert np.all(np.isfinite(np.asarray(t32)))
     np.testing.assert_allclose(np.asarray(a32), np.asarray(a64), rtol=1e-5)
     np.testing.assert_allclose(np.asarray(t32), np.asarray(t64), rtol=1e-4)

@@ -15,16 +15,16 @@ import numpy as np
 import pytest
 
 import jaxmpm
-from jaxmpm import grazing as gz
-from jaxmpm.capture import CAPTURED
+import jaxmpm
+from jaxmpm.gravity.capture import CAPTURED
 from jaxmpm.cli import main
 from jaxmpm.constants import SI
-from jaxmpm.forces import UniformBodyForce
+from jaxmpm.mpm import UniformBodyForce
 
 SMALL = dict(length=600e3, width=300e3, spacing=30e3,
              layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)), impactor_particles=33,
              mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3, dtype="float64")
-CFG = gz.GrazingConfig(**SMALL)
+CFG = jaxmpm.GrazingConfig().replace(**SMALL)
 SMALL_SETS = ["length=600e3", "width=300e3", "spacing=30e3", "topsoil_thickness=10e3",
               "ice_thickness=10e3", "soil_thickness=20e3", "impactor_particles=33",
               "mpm_duration=40", "t_end=3000", "height=400e3", "zone_radius=60e3",
@@ -33,7 +33,7 @@ SMALL_SETS = ["length=600e3", "width=300e3", "spacing=30e3", "topsoil_thickness=
 
 @pytest.fixture(scope="module")
 def outcome():
-    return jax.jit(lambda p: gz.simulate(p, CFG))(CFG.nominal())
+    return jax.jit(lambda p: jaxmpm.simulate(p, CFG))(CFG.nominal())
 
 
 def test_mass_budget_closes_every_step(outcome):
@@ -48,8 +48,8 @@ def test_mass_budget_closes_every_step(outcome):
 
 
 def test_patch_layers_and_impactor():
-    p = gz.patch(CFG)
-    names = gz.material_names(CFG)
+    p = jaxmpm.impact.patch(CFG)
+    names = jaxmpm.impact.material_names(CFG)
     assert names[:3] == ("topsoil", "ice", "soil")
     R = SI["mars_radius"]
     depth = R - np.linalg.norm(p.x + [0, 0, R], axis=-1)
@@ -57,13 +57,13 @@ def test_patch_layers_and_impactor():
         d = depth[p.material == k]
         assert d.min() > lo and d.max() < hi, names[k]
     # the impactor: mass and bulk density as requested, cores denser
-    cfg = dataclasses.replace(CFG, cores=(("iron", 0.5, 0.0),))
-    start = gz.initial(cfg.nominal(), cfg)
+    cfg = CFG.replace(cores=(("iron", 0.5, 0.0),))
+    start = jaxmpm.impact.initial(cfg.nominal(), cfg)
     parts = start.coupled.state.particles
     imp = slice(start.n_patch, None)
     np.testing.assert_allclose(float(jnp.sum(parts.mass[imp])), cfg.nominal_mass, rtol=1e-12)
     mats = np.asarray(parts.material[imp])
-    iron = gz.material_names(cfg).index("iron")
+    iron = jaxmpm.impact.material_names(cfg).index("iron")
     assert 0 < np.sum(mats == iron) < len(mats)
     m = np.asarray(parts.mass[imp])
     assert m[mats == iron].min() > m[mats != iron].max()
@@ -72,39 +72,38 @@ def test_patch_layers_and_impactor():
 def test_handoffs_conserve_mass_and_momentum():
     """Without gravity and the sphere, total momentum is conserved to round-off while
     particles leave the grid for free flight."""
-    cfg = dataclasses.replace(CFG, height=150e3, zone_radius=40e3, mpm_duration=100.0)
-    start = gz.initial(cfg.nominal(), cfg)
-    model = gz.model_for(cfg)
+    cfg = CFG.replace(height=150e3, zone_radius=40e3, mpm_duration=100.0)
+    start = jaxmpm.impact.initial(cfg.nominal(), cfg)
+    model = jaxmpm.impact.model_for(cfg)
     model = eqx.tree_at(lambda m: (m.body_force, m.boundaries), model,
                         (UniformBodyForce(jnp.zeros(3)), ()))
-    run = jax.jit(jaxmpm.trajectory(lambda c: gz.coupled_step(model, c), gz.n_steps(cfg),
-                                    gz.budget))
+    run = jax.jit(jaxmpm.trajectory(lambda c: jaxmpm.impact.coupled_step(model, c), jaxmpm.impact.n_steps(cfg),
+                                    jaxmpm.impact.budget))
     final, hist = run(start.coupled)
     p0 = start.coupled.state.particles
     mom0 = np.asarray(jnp.sum(p0.mass[:, None] * p0.v, 0))
     scale = float(jnp.sum(p0.mass)) * 1e4
     assert np.max(np.abs(np.asarray(hist["momentum"]) - mom0)) < 1e-12 * scale
     assert float(jnp.max(hist["mass_free"])) > 0  # hand-offs happened
-    assert int(jnp.sum(final.phase == gz.FREE)) > 0
+    assert int(jnp.sum(final.phase == jaxmpm.impact.FREE)) > 0
 
 
 def test_same_config_same_result(outcome):
-    again = jax.jit(lambda p: gz.simulate(p, CFG))(CFG.nominal())
+    again = jax.jit(lambda p: jaxmpm.simulate(p, CFG))(CFG.nominal())
     for a, b in zip(jax.tree.leaves(outcome), jax.tree.leaves(again)):
         assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_the_control_run_is_shared_by_configurations_that_differ_in_the_flights(outcome):
-    """A reverse-mode fit runs ``checkpoints="sqrt"``, other tolerances change the flights
-    only: none of them runs (and compiles) the control run again."""
-    before = gz._control_state.cache_info()
-    for field, value in (("checkpoints", "sqrt"), ("rtol", 1e-7), ("atol", 1.0), ("j2", False),
-                         ("margin_capture", 1e3)):
-        assert field in gz.FLIGHT_FIELDS
-        other = dataclasses.replace(CFG, **{field: value})
-        assert gz.control_state(other) is gz.control_state(CFG)
-    after = gz._control_state.cache_info()
-    assert after.misses == before.misses and after.hits > before.hits
+    """Other tolerances, J2 or the capture margin change the flights only: none of them runs
+    (and compiles) the control run again (the same cached object), while a field of the MPM
+    phase does."""
+    control = jaxmpm.control_run(CFG)
+    for field, value in (("rtol", 1e-7), ("atol", 1.0), ("j2", False), ("margin_capture", 1e3)):
+        other = CFG.replace(**{field: value})
+        assert other.flight != CFG.flight
+        assert jaxmpm.control_run(other) is control
+    assert CFG.replace(courant=0.25).without_flight() != CFG.without_flight()
 
 
 def test_a_second_simulate_in_the_process_reuses_the_diffrax_traces(monkeypatch):
@@ -116,12 +115,12 @@ def test_a_second_simulate_in_the_process_reuses_the_diffrax_traces(monkeypatch)
     calls = []
     solve = diffrax.diffeqsolve
     monkeypatch.setattr(diffrax, "diffeqsolve", lambda *a, **k: calls.append(1) or solve(*a, **k))
-    jax.jit(lambda p: gz.simulate(p, CFG).trench.depth).trace(CFG.nominal())
+    jax.jit(lambda p: jaxmpm.simulate(p, CFG).trench.depth).trace(CFG.nominal())
     first = len(calls)  # 0 if an earlier test traced the same solves
-    jax.jit(lambda p: gz.simulate(p, CFG).ejecta.captured_mass).trace(CFG.nominal())
+    jax.jit(lambda p: jaxmpm.simulate(p, CFG).ejecta.captured_mass).trace(CFG.nominal())
     assert len(calls) == first
     # and they are the solves simulate uses: a different tolerance traces the flights anew
-    jax.jit(lambda p: gz.simulate(p, dataclasses.replace(CFG, rtol=3e-9)).ejecta.t).trace(
+    jax.jit(lambda p: jaxmpm.simulate(p, CFG.replace(rtol=3e-9)).ejecta.t).trace(
         CFG.nominal())
     assert len(calls) == first + 1
 
@@ -133,7 +132,7 @@ def test_captured_debris_left_the_grid_above_the_surface(outcome):
     alt = np.linalg.norm(x + [0, 0, SI["mars_radius"]], axis=-1) - SI["mars_radius"]
     assert np.all(alt[cap] > 0)
     # and nothing that never left the grid is reported as captured or escaped
-    on = np.asarray(outcome.final.phase) == gz.ON_GRID
+    on = np.asarray(outcome.final.phase) == jaxmpm.impact.ON_GRID
     assert np.all(np.asarray(e.klass)[on] == -1)
 
 
@@ -148,8 +147,8 @@ def test_obliquity_trend():
     angles = np.radians([10.0, 90.0])
     base = CFG.nominal()
     ps = jax.vmap(lambda a: eqx.tree_at(lambda q: q.angle, base, a))(jnp.asarray(angles))
-    tr = jax.jit(jax.vmap(lambda p: gz.simulate(p, CFG).trench))(ps)
-    el = np.asarray(jax.vmap(gz.elongation)(tr.depth, tr.s_centres, tr.w_centres))
+    tr = jax.jit(jax.vmap(lambda p: jaxmpm.simulate(p, CFG).trench))(ps)
+    el = np.asarray(jax.vmap(jaxmpm.outcome.elongation)(tr.depth, tr.s_centres, tr.w_centres))
     assert abs(el[1] - 1.0) < 0.2, el
     assert el[0] > 1.6 and el[0] > 1.5 * el[1], el
     assert float(tr.volume[1]) > 1.5 * float(tr.volume[0])
@@ -164,23 +163,23 @@ def test_soft_captured_mass_through_the_flight_stage_matches_finite_differences(
     import diffrax
 
     R, mu = SI["mars_radius"], SI["mars_gm"]
-    cfg = dataclasses.replace(CFG, t_end=4000.0)
-    start = gz.initial(cfg.nominal(), cfg)
+    cfg = CFG.replace(t_end=4000.0)
+    start = jaxmpm.impact.initial(cfg.nominal(), cfg)
     final = outcome.final
     idx = jnp.asarray([0, 1, 2])
     axes = np.asarray(start.axes)
     up, along = axes[2], axes[0]
     r_pc = (R + 300e3) * up  # planet frame: 300 km above the contact point
-    x_site = np.asarray(gz.to_site(jnp.asarray(r_pc[None]), start.axes, R))[0]
+    x_site = np.asarray(jaxmpm.impact.to_site(jnp.asarray(r_pc[None]), start.axes, R))[0]
 
     def soft(speeds, adjoint=None):
         v_pc = speeds[:, None] * jnp.asarray(along)[None]  # horizontal launches
         v_site = v_pc @ start.axes.T
         p = final.state.particles
         p = eqx.tree_at(lambda q: (q.x, q.v), p, (p.x.at[idx].set(x_site), p.v.at[idx].set(v_site)))
-        c = gz.Coupled(gz.State(p, final.state.time, final.state.step),
-                       final.phase.at[idx].set(gz.FREE))
-        e = gz.ejecta(cfg, start, c, gz.gravity_for(cfg), adjoint=adjoint)
+        c = jaxmpm.impact.Coupled(jaxmpm.State(p, final.state.time, final.state.step),
+                       final.phase.at[idx].set(jaxmpm.impact.FREE))
+        e = jaxmpm.outcome.ejecta(cfg, start, c, jaxmpm.impact.gravity_for(cfg), adjoint=adjoint)
         return e.soft_captured_mass / 1e15, e
 
     circ = np.sqrt(mu / (R + 300e3))
@@ -206,8 +205,8 @@ def test_surface_launches_under_the_central_force_are_never_captured(outcome):
     velocities of 1-5 km/s: none is classified captured (each re-impacts or escapes), while
     the same stage captures debris launched 300 km up (the test above)."""
     R = SI["mars_radius"]
-    cfg = dataclasses.replace(CFG, j2=False, t_end=20000.0)
-    start = gz.initial(cfg.nominal(), cfg)
+    cfg = CFG.replace(j2=False, t_end=20000.0)
+    start = jaxmpm.impact.initial(cfg.nominal(), cfg)
     final = outcome.final
     n = 60
     rng = np.random.default_rng(1)
@@ -221,9 +220,9 @@ def test_surface_launches_under_the_central_force_are_never_captured(outcome):
     v = d * rng.uniform(1e3, 5e3, n)[:, None]
     p = final.state.particles
     p = eqx.tree_at(lambda q: (q.x, q.v), p, (p.x.at[idx].set(x), p.v.at[idx].set(v)))
-    c = gz.Coupled(gz.State(p, final.state.time, final.state.step),
-                   final.phase.at[idx].set(gz.FREE))
-    e = jax.jit(lambda c: gz.ejecta(cfg, start, c, gz.gravity_for(cfg)))(c)
+    c = jaxmpm.impact.Coupled(jaxmpm.State(p, final.state.time, final.state.step),
+                   final.phase.at[idx].set(jaxmpm.impact.FREE))
+    e = jax.jit(lambda c: jaxmpm.outcome.ejecta(cfg, start, c, jaxmpm.impact.gravity_for(cfg)))(c)
     klass = np.asarray(e.klass)[:n]
     assert np.all(klass != CAPTURED), klass
     assert np.all(np.isin(klass, [1, 2])) and np.sum(klass == 1) > n // 2
@@ -234,8 +233,8 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
     with none: 12 free particles scattered over the array, in chunks of 5 (three chunks
     solved, the rest skipped) and all in one, give the same flights, bit for bit; and so
     does a vmapped pair of configurations with different numbers of free particles."""
-    cfg = dataclasses.replace(CFG, t_end=3000.0)
-    start = gz.initial(cfg.nominal(), cfg)
+    cfg = CFG.replace(t_end=3000.0)
+    start = jaxmpm.impact.initial(cfg.nominal(), cfg)
     final = outcome.final
     p = final.state.particles
     n = p.x.shape[0]
@@ -245,12 +244,12 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
                   np.full(12, 200e3)], -1)
     v = rng.normal(size=(12, 3)) * 2e3
     p = eqx.tree_at(lambda q: (q.x, q.v), p, (p.x.at[idx].set(x), p.v.at[idx].set(v)))
-    c = gz.Coupled(gz.State(p, final.state.time, final.state.step),
-                   final.phase.at[idx].set(gz.FREE))
+    c = jaxmpm.impact.Coupled(jaxmpm.State(p, final.state.time, final.state.step),
+                   final.phase.at[idx].set(jaxmpm.impact.FREE))
     runs = []
     for chunk in (5, n):
         monkeypatch.setattr(gz, "flight_chunk", lambda chunk=chunk: chunk)
-        runs.append(jax.jit(lambda c: gz.ejecta(cfg, start, c, gz.gravity_for(cfg)))(c))
+        runs.append(jax.jit(lambda c: jaxmpm.outcome.ejecta(cfg, start, c, jaxmpm.impact.gravity_for(cfg)))(c))
     a, b = runs
     assert np.sum(np.asarray(a.fate) >= 0) == 12
     assert len(set(np.asarray(a.fate)[np.asarray(idx)].tolist())) >= 2  # some land, some fly
@@ -260,10 +259,10 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
     # an ensemble: a member with 2 free particles (one chunk) vmapped with the one above
     # (three chunks): the chunks solved for the other member leave its particles as they are
     monkeypatch.setattr(gz, "flight_chunk", lambda: 5)
-    few = gz.Coupled(c.state, final.phase.at[idx[:2]].set(gz.FREE))
-    alone = jax.jit(lambda c: gz.ejecta(cfg, start, c, gz.gravity_for(cfg)))(few)
+    few = jaxmpm.impact.Coupled(c.state, final.phase.at[idx[:2]].set(jaxmpm.impact.FREE))
+    alone = jax.jit(lambda c: jaxmpm.outcome.ejecta(cfg, start, c, jaxmpm.impact.gravity_for(cfg)))(few)
     assert np.sum(np.asarray(alone.fate) >= 0) == 2
-    both = jax.jit(jax.vmap(lambda c: gz.ejecta(cfg, start, c, gz.gravity_for(cfg))))(
+    both = jax.jit(jax.vmap(lambda c: jaxmpm.outcome.ejecta(cfg, start, c, jaxmpm.impact.gravity_for(cfg))))(
         jax.tree.map(lambda *x: jnp.stack(x), c, few))
     for name in ("fate", "klass", "t", "r", "v", "capture_weight"):
         for i, one in enumerate((a, alone)):
@@ -272,12 +271,12 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
 
 
 def test_vmap_equals_loop():
-    cfg = dataclasses.replace(CFG, mpm_duration=15.0)
+    cfg = CFG.replace(mpm_duration=15.0)
     base = cfg.nominal()
     speeds = jnp.asarray([9e3, 11e3])
 
     def one(v):
-        return gz.simulate(eqx.tree_at(lambda q: q.speed, base, v), cfg).trench.soft_volume
+        return jaxmpm.simulate(eqx.tree_at(lambda q: q.speed, base, v), cfg).trench.soft_volume
 
     batched = jax.jit(jax.vmap(one))(speeds)
     single = [float(jax.jit(one)(v)) for v in speeds]
@@ -287,12 +286,12 @@ def test_vmap_equals_loop():
 
 
 def test_jvp_and_grad_of_soft_measures_match_finite_differences():
-    cfg = dataclasses.replace(CFG, mpm_duration=15.0)
+    cfg = CFG.replace(mpm_duration=15.0)
     base = cfg.nominal()
 
     def f(x, forward_mode=False):
         p = eqx.tree_at(lambda q: (q.angle, q.speed, q.mass), base, (x[0], x[1], x[2]))
-        out = gz.simulate(p, cfg, forward_mode=forward_mode)
+        out = jaxmpm.simulate(p, cfg, mode=jaxmpm.ForwardMode() if forward_mode else jaxmpm.ReverseMode())
         return out.trench.soft_volume / 1e12
 
     x0 = jnp.asarray([float(base.angle), float(base.speed), float(base.mass)])
@@ -356,10 +355,10 @@ def test_presets_and_the_literal_table2_warning(capsys, tmp_path):
     import jaxmpm.scenarios as S
 
     s = S.get("grazing-mars").build()
-    r = float(jaxmpm.approach.impactor_radius(s.params.mass, s.params.density))
+    r = float(jaxmpm.gravity.impactor_radius(s.params.mass, s.params.density))
     np.testing.assert_allclose(r, 4.7 * 11.08e3, rtol=1e-12)
     big = S.get("grazing-mars").build(preset="rocky-0.011-mars")
-    r = float(jaxmpm.approach.impactor_radius(big.params.mass, big.params.density))
+    r = float(jaxmpm.gravity.impactor_radius(big.params.mass, big.params.density))
     np.testing.assert_allclose(r, 825e3, rtol=2e-3)
     with pytest.warns(UserWarning, match="1.19e\\+07 kg/m\\^3"):
         S.get("grazing-mars").build(preset="table2-literal")
@@ -373,12 +372,12 @@ def test_float32_forward_mode_is_finite_and_agrees_with_float64():
     reciprocal; this guards it."""
     vals = {}
     for dtype in ("float32", "float64"):
-        cfg = dataclasses.replace(CFG, mpm_duration=15.0, dtype=dtype)
+        cfg = CFG.replace(mpm_duration=15.0, dtype=dtype)
         base = cfg.nominal()
         dp = jax.tree.map(jnp.zeros_like, base)
         dp = eqx.tree_at(lambda q: q.angle, dp, jnp.asarray(1.0))
         _, t = jax.jit(lambda p, d: jax.jvp(
-            lambda q: gz.simulate(q, cfg, forward_mode=True).trench.soft_volume, (p,), (d,)))(
+            lambda q: jaxmpm.simulate(q, cfg, mode=jaxmpm.ForwardMode()).trench.soft_volume, (p,), (d,)))(
             base, dp)
         vals[dtype] = float(t)
     assert np.isfinite(vals["float32"])

@@ -21,16 +21,16 @@ from test_grazing import CFG
 import inference as inf
 from inference.fit import Transform, _optimizer
 from jaxmpm import ConfigError, orbits
-from jaxmpm import grazing as gz
-from jaxmpm.capture import capture_weight
+import jaxmpm
+from jaxmpm.gravity.capture import capture_weight
 from jaxmpm.constants import SI
 
 TRUTH = np.array([math.radians(10.0), 10e3, CFG.nominal_mass])
-SHORT = dataclasses.replace(CFG, mpm_duration=15.0)  # gradient checks
+SHORT = CFG.replace(mpm_duration=15.0)  # gradient checks
 
 
 def simulate(x, cfg=CFG):
-    return gz.simulate(inf.with_values(cfg.nominal(), x), cfg)
+    return jaxmpm.simulate(inf.with_values(cfg.nominal(), x), cfg)
 
 
 @pytest.fixture(scope="module")
@@ -351,7 +351,7 @@ def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synt
     x = TRUTH * np.array([1.001, 0.999, 1.002])
     lap = inf.laplace(synthetic, CFG, x, sigma=0.05)
     assert np.all(np.isfinite(lap.covariance)) and np.all(lap.std > 0)
-    res = jax.jit(inf.residual_fn(synthetic, CFG, CFG.nominal(), forward_mode=False))
+    res = jax.jit(inf.residual_fn(synthetic, CFG, CFG.nominal(), mode="reverse"))
     y0 = np.array([x[0], x[1], math.log(x[2])])
     phys = lambda y: np.array([y[0], y[1], math.exp(y[2])])  # noqa: E731
     hs = 1e-6 * np.array([x[0], x[1], 1.0])
@@ -449,13 +449,13 @@ jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, {tests!r})
 import inference as inf
 from test_grazing import CFG
-from jaxmpm import grazing as gz
-cfg = dataclasses.replace(CFG, mpm_duration=15.0)
+import jaxmpm
+cfg = CFG.replace(mpm_duration=15.0)
 xs = np.array([[math.radians(a), v, CFG.nominal_mass]
                for a, v in ((10, 9e3), (30, 1e4), (60, 11e3))])
 res = inf.ensemble(xs, cfg, out={out!r})  # one member after another on each device
 vm = inf.ensemble(xs, cfg, chunk=None)  # each device's share vmapped
-one = [float(gz.simulate(inf.with_values(cfg.nominal(), x), cfg).trench.volume) for x in xs]
+one = [float(jaxmpm.simulate(inf.with_values(cfg.nominal(), x), cfg).trench.volume) for x in xs]
 print(json.dumps({{"devices": jax.device_count(), "batched": res.trench_volume.tolist(),
                   "vmapped": vm.trench_volume.tolist(), "loop": one}}))
 """
@@ -550,7 +550,7 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
 def test_long_cli_jobs_end_in_one_line_when_interrupted_or_failing(capsys):
     """Ctrl-C (or SIGTERM) during a fit or run: status 130; a failure: status 1; one line
     saying what the file keeps, never a traceback; bad input still reaches main (status 2)."""
-    from jaxmpm.cli import guarded
+    from jaxmpm.cli._common import guarded
 
     def interrupted():
         raise KeyboardInterrupt

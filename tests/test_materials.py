@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import jaxmpm
-from jaxmpm.materials import lame, strain_to_voigt, voigt_stiffness, voigt_to_tensor
+from jaxmpm.mpm.constitutive import lame, strain_to_voigt, voigt_stiffness, voigt_to_tensor
 
 EPS = np.finfo(np.float64).eps
 

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from jaxmpm import ConfigError, mpm, scenarios
-from jaxmpm.materials import LinearElastic, strain_to_voigt
-from jaxmpm.plasticity import DruckerPrager, von_mises
+from jaxmpm.mpm.constitutive import LinearElastic, strain_to_voigt
+from jaxmpm.mpm import DruckerPrager
+from jaxmpm.mpm.constitutive import von_mises
 
 E, NU = 1e9, 0.25
 G = E / (2 * (1 + NU))
@@ -119,7 +120,7 @@ def test_strength_rows_must_match_materials():
 
 def _disks(strength):
     setup = scenarios.get("disks").build(cells=20)
-    model = dataclasses.replace(setup.model, strength=strength) if strength is not None else \
+    model = dataclasses.replace(setup.model, materials=mpm.ElasticPlastic(setup.model.materials, strength)) if strength is not None else \
         setup.model
     return model, setup.state
 
@@ -137,7 +138,7 @@ def test_unreachable_yield_surface_is_the_elastic_run():
     model, state = _disks(None)
     strong = DruckerPrager(1e12, 0.0, np.inf, 1e12)
     a, _ = _run(model, state, 450)
-    b, _ = _run(dataclasses.replace(model, strength=strong), state, 450)
+    b, _ = _run(dataclasses.replace(model, materials=mpm.ElasticPlastic(model.materials.elastic, strong)), state, 450)
     np.testing.assert_array_equal(a.particles.x, b.particles.x)
 
 
@@ -153,7 +154,7 @@ def test_plastic_disks_dissipate_and_conserve_momentum():
 
     peak = float(jnp.max(jax.lax.scan(body, state, None, 450)[1]))
     weak = DruckerPrager(0.1 * peak, 0.0, np.inf, 0.1 * peak)
-    plastic, e_pl = _run(dataclasses.replace(model, strength=weak), state, 450)
+    plastic, e_pl = _run(dataclasses.replace(model, materials=mpm.ElasticPlastic(model.materials.elastic, weak)), state, 450)
     e0 = float(e_el[0])
     assert abs(float(e_el[-1]) / e0 - 1) < 0.01
     assert float(e_pl[-1]) < 0.8 * e0

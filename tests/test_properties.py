@@ -16,13 +16,13 @@ from test_grazing import CFG
 
 import inference as inf
 from jaxmpm import ConfigError
-from jaxmpm import grazing as gz
+import jaxmpm
 from jaxmpm.constants import SI
 
-SHORT = dataclasses.replace(CFG, mpm_duration=15.0)
+SHORT = CFG.replace(mpm_duration=15.0)
 TRUTH = np.array([math.radians(10.0), 10e3, CFG.nominal_mass])
 P0 = inf.with_values(SHORT.nominal(), TRUTH * np.array([1.15, 1.05, 1.2]))  # loss > 0 here
-BASE = gz.properties(SHORT)
+BASE = jaxmpm.properties(SHORT)
 NAMES = ("E topsoil", "rho ice", "topsoil thickness", "ice thickness", "cohesion soil",
          "friction topsoil")
 # The loss is piecewise smooth: plastic yield and cells that empty or fill switch at
@@ -47,15 +47,15 @@ def props(f):
 
 @pytest.fixture(scope="module")
 def target():
-    out = jax.jit(lambda p: gz.simulate(p, SHORT))(inf.with_values(SHORT.nominal(), TRUTH))
+    out = jax.jit(lambda p: jaxmpm.simulate(p, SHORT))(inf.with_values(SHORT.nominal(), TRUTH))
     return inf.Target(trench=inf.from_profiles(inf.profiles(out.trench, SHORT)))
 
 
 def _loss(target, checkpoints=None, forward_mode=False):
-    cfg = dataclasses.replace(SHORT, checkpoints=checkpoints)
+    cfg = SHORT
 
     def f(x):
-        out = gz.simulate(P0, cfg, forward_mode=forward_mode, properties=props(x))
+        out = jaxmpm.simulate(P0, cfg, mode=jaxmpm.ForwardMode() if forward_mode else jaxmpm.ReverseMode(checkpoints), properties=props(x))
         return inf.loss(out, cfg, target)
 
     return f
@@ -64,8 +64,8 @@ def _loss(target, checkpoints=None, forward_mode=False):
 def test_the_configurations_own_properties_reproduce_it():
     """With ``properties(cfg)`` the run (and its control run, now traced inside) is the
     configuration's own, to round-off."""
-    a = jax.jit(lambda p: gz.simulate(p, SHORT))(P0)
-    b = jax.jit(lambda p, q: gz.simulate(p, SHORT, properties=q))(P0, BASE)
+    a = jax.jit(lambda p: jaxmpm.simulate(p, SHORT))(P0)
+    b = jax.jit(lambda p, q: jaxmpm.simulate(p, SHORT, properties=q))(P0, BASE)
     for k in ("depth", "smooth_depth"):
         np.testing.assert_allclose(getattr(b.trench, k), getattr(a.trench, k), rtol=0,
                                    atol=1e-9 * float(np.max(np.abs(a.trench.depth))))
@@ -76,26 +76,26 @@ def test_the_configurations_own_properties_reproduce_it():
 def test_float32_runs_take_properties_of_either_precision():
     """A float32 run (the default dtype) under strict promotion: its own properties, or
     float64 ones, give the configuration's start and model, to float32 round-off."""
-    cfg = dataclasses.replace(SHORT, dtype="float32")
+    cfg = SHORT.replace(dtype="float32")
     p = cfg.nominal()
-    ref = gz.initial(p, cfg).coupled.state.particles
-    for q in (gz.properties(cfg), gz.properties(cfg, jnp.float64)):
-        got = jax.jit(lambda q: gz.initial(p, cfg, props=q).coupled.state.particles)(q)
+    ref = jaxmpm.impact.initial(p, cfg).coupled.state.particles
+    for q in (jaxmpm.properties(cfg), jaxmpm.properties(cfg, jnp.float64)):
+        got = jax.jit(lambda q: jaxmpm.impact.initial(p, cfg, props=q).coupled.state.particles)(q)
         for f in ("x", "v", "mass", "volume", "stress"):
             a, b = np.asarray(getattr(got, f)), np.asarray(getattr(ref, f))
             assert a.dtype == np.float32, f
             np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6 * np.abs(b).max(), err_msg=f)
-        m = gz.model_for(cfg, props=q)
-        assert m.materials.youngs_modulus.dtype == jnp.float32
-        state = gz.initial(p, cfg, props=q).coupled
-        jax.block_until_ready(jax.jit(lambda c: gz.coupled_step(m, c))(state))
+        m = jaxmpm.impact.model_for(cfg, props=q)
+        assert m.materials.elastic.youngs_modulus.dtype == jnp.float32
+        state = jaxmpm.impact.initial(p, cfg, props=q).coupled
+        jax.block_until_ready(jax.jit(lambda c: jaxmpm.impact.coupled_step(m, c))(state))
 
 
 def test_the_sphere_follows_the_patch_bottom():
     q = eqx.tree_at(lambda q: q.layers, BASE, BASE.layers * jnp.asarray([1.2, 0.9, 1.1]))
-    r = float(gz.model_for(SHORT, props=q).boundaries[0].radius)
+    r = float(jaxmpm.impact.model_for(SHORT, props=q).boundaries[0].radius)
     np.testing.assert_allclose(r, SI["mars_radius"] - float(jnp.sum(q.layers)), rtol=1e-15)
-    assert float(gz.model_for(SHORT).boundaries[0].radius) == SI["mars_radius"] - SHORT.thickness
+    assert float(jaxmpm.impact.model_for(SHORT).boundaries[0].radius) == SI["mars_radius"] - SHORT.thickness
 
 
 def test_lithostatic_stress_and_masses_follow_the_layers():
@@ -105,22 +105,22 @@ def test_lithostatic_stress_and_masses_follow_the_layers():
     t = np.array([t for _, t in cfg.layers])
     dt_ice = 0.3 * t[1]
     q = eqx.tree_at(lambda q: q.layers, BASE, BASE.layers.at[1].add(dt_ice))
-    p0, p1 = (gz.initial(P0, cfg, props=x).coupled.state.particles for x in (BASE, q))
-    patch = gz.patch(cfg)
+    p0, p1 = (jaxmpm.impact.initial(P0, cfg, props=x).coupled.state.particles for x in (BASE, q))
+    patch = jaxmpm.impact.patch(cfg)
     n = len(patch.x)
     depth = lambda x: SI["mars_radius"] - np.linalg.norm(  # noqa: E731
         np.asarray(x[:n]) + [0, 0, SI["mars_radius"]], axis=-1)
-    rows = gz.patch_rows(cfg)
+    rows = jaxmpm.impact.patch_rows(cfg)
     soil_top = [r for r, (i, j, _) in enumerate(rows) if i == 2 and j == 0][0]
     sel = patch.row == soil_top
     np.testing.assert_allclose(depth(p1.x)[sel] - depth(p0.x)[sel], dt_ice, rtol=1e-9)
-    ice = patch.material == gz.material_names(cfg).index("ice")
+    ice = patch.material == jaxmpm.impact.material_names(cfg).index("ice")
     np.testing.assert_allclose(np.asarray(p1.mass)[:n][ice] / np.asarray(p0.mass)[:n][ice],
                                1.3 * ((SI["mars_radius"] - depth(p1.x)[ice])
                                       / (SI["mars_radius"] - depth(p0.x)[ice])) ** 2, rtol=1e-12)
     # sigma_v = -g (rho_top t_top + rho_ice t_ice + rho_soil (d - t_top - t_ice)), along r
     g = SI["mars_gm"] / SI["mars_radius"] ** 2
-    rho = {m: gz.MATERIALS[m][2] for m in ("topsoil", "ice", "soil")}
+    rho = {m: jaxmpm.impact.MATERIALS[m][2] for m in ("topsoil", "ice", "soil")}
     d = depth(p1.x)[sel]
     sv = -g * (rho["topsoil"] * t[0] + rho["ice"] * (t[1] + dt_ice)
                + rho["soil"] * (d - t[0] - t[1] - dt_ice))
@@ -161,7 +161,7 @@ def test_forward_and_reverse_agree_over_properties(target):
     rule) equals grad, with and without checkpointing."""
     rev = np.asarray(jax.jit(jax.grad(_loss(target, "sqrt")))(F0))
     plain = np.asarray(jax.jit(jax.grad(_loss(target)))(F0))
-    fwd = np.asarray(jax.jit(jax.jacfwd(_loss(target, forward_mode=True)))(F0))
+    fwd = np.asarray(jax.jit(jax.jacfwd(_loss(target, mode=jaxmpm.ForwardMode())))(F0))
     np.testing.assert_allclose(plain, rev, rtol=1e-12)
     np.testing.assert_allclose(fwd, rev, rtol=1e-10)
 
@@ -182,8 +182,7 @@ def test_forward_and_reverse_agree_over_properties(target):
     (lambda q: eqx.tree_at(lambda q: q.strength.cohesion, q,
                            q.strength.cohesion.at[0].set(-1.0)),
      r"properties.strength.cohesion\[topsoil\]"),
-    (lambda q: gz.Properties(elastic=gz.materials(dataclasses.replace(
-        SHORT, impactor_material="iron"), jnp.float64), strength=q.strength, layers=q.layers),
+    (lambda q: jaxmpm.Properties(elastic=jaxmpm.impact.materials(SHORT.replace(impactor_material="iron"), jnp.float64), strength=q.strength, layers=q.layers),
      "names"),
     (lambda q: eqx.tree_at(lambda q: q.strength, q, None, is_leaf=lambda x: x is None),
      "properties.strength"),
@@ -193,15 +192,15 @@ def test_bad_properties_are_refused_before_compiling(change, match):
     function is traced, before XLA compiles anything."""
     bad = change(BASE)
     with pytest.raises(ConfigError, match=match):
-        jax.jit(lambda p: gz.simulate(p, SHORT, properties=bad)).lower(P0)
+        jax.jit(lambda p: jaxmpm.simulate(p, SHORT, properties=bad)).lower(P0)
     with pytest.raises(ConfigError, match="properties.strength"):
-        gz.simulate(P0, dataclasses.replace(SHORT, strength="elastic"), properties=BASE)
+        jaxmpm.simulate(P0, SHORT.replace(strength="elastic"), properties=BASE)
 
 
 def test_traced_thicknesses_are_checked_in_the_run():
     """Traced values cannot be checked before compiling: a non-positive thickness stops the
     run with a clear error instead."""
-    f = jax.jit(lambda q: gz.initial(P0, SHORT, props=q).coupled.state.particles.x)
+    f = jax.jit(lambda q: jaxmpm.impact.initial(P0, SHORT, props=q).coupled.state.particles.x)
     f(BASE)
     with pytest.raises(Exception, match="layer thickness"):
         jax.block_until_ready(f(eqx.tree_at(lambda q: q.layers, BASE, BASE.layers.at[0].set(0.0))))
@@ -217,7 +216,7 @@ def test_fit_properties_recovers_a_layer_thickness(tmp_path, capsys):
 
     p = inf.with_values(SHORT.nominal(), TRUTH)
     truth = eqx.tree_at(lambda q: q.layers, BASE, BASE.layers.at[0].mul(1.3))
-    out = jax.jit(lambda p, q: gz.simulate(p, SHORT, properties=q))(p, truth)
+    out = jax.jit(lambda p, q: jaxmpm.simulate(p, SHORT, properties=q))(p, truth)
     tgt = inf.Target(trench=inf.from_profiles(inf.profiles(out.trench, SHORT)))
     path = tmp_path / "fit.h5"
     r = inf.fit_properties(tgt, SHORT, p, ("layers", "topsoil"), steps=24,  # one pair
@@ -261,8 +260,7 @@ def test_fit_properties_refuses_bad_input_before_compiling(free, kw, match):
     with pytest.raises(ConfigError, match=match):
         inf.fit_properties(inf.named("phobos-deimos"), SHORT, P0, free, progress=False, **kw)
     with pytest.raises(ConfigError, match="strength = 'elastic'"):
-        inf.fit_properties(inf.named("phobos-deimos"), dataclasses.replace(
-            SHORT, strength="elastic"), P0, [("cohesion", "soil")], progress=False)
+        inf.fit_properties(inf.named("phobos-deimos"), SHORT.replace(strength="elastic"), P0, [("cohesion", "soil")], progress=False)
     with pytest.raises(ConfigError, match="does not fit the patch"):
         inf.fit_properties(inf.named("valles"), SHORT, P0, [("density", "ice")],
                            progress=False)

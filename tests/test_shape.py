@@ -1,4 +1,4 @@
-"""Property tests of the bilinear / trilinear shape functions, ``jaxmpm.grid.stencil``.
+"""Property tests of the bilinear / trilinear shape functions, ``jaxmpm.mpm.stencil``.
 
 Float64 throughout.  Round-off tolerances are scaled by the size of the quantities that are
 summed, since every identity below is exact in exact arithmetic.
@@ -14,7 +14,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 import jaxmpm
-from jaxmpm.grid import hessian_apply, stencil, stencil_hessian, stencil_hessian_pairs
+from jaxmpm.mpm import hessian_apply, stencil, stencil_hessian, stencil_hessian_pairs
 
 EPS = np.finfo(np.float64).eps
 

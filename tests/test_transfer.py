@@ -13,7 +13,7 @@ import pytest
 from helpers import assert_tree_allclose, elastic, random_particles, small_grid
 
 import jaxmpm
-from jaxmpm.grid import g2p, stencil
+from jaxmpm.mpm import g2p, stencil
 from jaxmpm.mpm import momentum, nodal_mass_momentum, total_mass
 
 RTOL = 1e-12  # see the module docstring

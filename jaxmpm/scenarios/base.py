@@ -15,8 +15,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import ConfigError
-from ..mpm import MPM, SCHEMES
-from ..state import State
+from ..mpm import MPM, SCHEMES, State
 
 DTYPES = ("float32", "float64")
 

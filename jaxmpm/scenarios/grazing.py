@@ -1,4 +1,4 @@
-"""Scenario ``grazing-mars``: the seed's grazing impact on Mars, end to end."""
+"""Scenario ``grazing-mars``: Massina, Roth & Gray's grazing impact on Mars, end to end."""
 
 from __future__ import annotations
 
@@ -8,12 +8,14 @@ from typing import Any, NamedTuple
 
 from ..constants import SI
 from ..errors import ConfigError
-from ..grazing import STRENGTH_MODELS, GrazingConfig, ImpactParams, impact_params
+from ..gravity import ImpactParams, impact_params
+from ..impact import STRENGTH_MODELS, Discretisation, FlightConfig, GrazingConfig, Site
+from ..simulate import ReverseMode
 from .base import Parameter, Scenario, at_least, positive, register
 
 PHOBOS_RADIUS = 11.08e3
 
-#: The seed's Table 2 read two consistent ways, and literally (docs/REFERENCE.md).
+#: Massina, Roth & Gray's Table 2 read two consistent ways, and literally (docs/reference.md).
 PRESETS = {
     # a rocky body of the Table's radius (4.7 Phobos radii = 52 km)
     "rocky-52km": {"mass": 3000.0 * 4 / 3 * math.pi * (4.7 * PHOBOS_RADIUS) ** 3,
@@ -34,6 +36,7 @@ class GrazingSetup(NamedTuple):
     cfg: GrazingConfig
     config: dict[str, Any]
     frames: int
+    reverse: ReverseMode  # the reverse mode a fit of this setup uses (its checkpointing)
 
 
 def _build(c) -> GrazingSetup:
@@ -44,7 +47,7 @@ def _build(c) -> GrazingSetup:
         warnings.warn(
             f"preset table2-literal: {mass:.4g} kg in a 52.1 km sphere implies a density of "
             f"{density:.3g} kg/m^3, about 1500 times that of iron: physically impossible "
-            "(docs/REFERENCE.md, Table 2); it runs only to reproduce the seed literally",
+            "(docs/reference.md, Table 2); it runs only to reproduce the paper's table literally",
             stacklevel=2)
     layers = tuple((n, c[f"{n}_thickness"]) for n in ("topsoil", "ice", "soil")
                    if c[f"{n}_thickness"] > 0)
@@ -52,27 +55,29 @@ def _build(c) -> GrazingSetup:
         raise ConfigError("topsoil_thickness, ice_thickness, soil_thickness = 0 are invalid: "
                           "at least one layer must be thicker than 0 m")
     cfg = GrazingConfig(
-        length=c["length"], width=c["width"], layers=layers, spacing=c["spacing"],
+        length=c["length"], width=c["width"], layers=layers,
         impactor_particles=c["impactor_particles"], cores=CORES[c["cores"]],
-        height=c["height"], latitude=math.radians(c["latitude"]),
-        longitude=math.radians(c["longitude"]), zone_radius=c["zone_radius"],
-        mpm_duration=c["mpm_duration"], courant=c["courant"], t_end=c["t_end"],
-        j2=c["j2"], strength=c["strength"],
-        checkpoints=None if c["checkpoints"] == "none" else c["checkpoints"],
-        margin_capture=c["capture_margin"], dtype=c["dtype"],
-        nominal_angle=math.radians(c["angle"]), nominal_speed=c["speed"],
-        nominal_mass=mass, nominal_density=density)
+        strength=c["strength"], nominal_angle=math.radians(c["angle"]), nominal_speed=c["speed"],
+        nominal_mass=mass, nominal_density=density,
+        site=Site(latitude=math.radians(c["latitude"]), longitude=math.radians(c["longitude"]),
+                  zone_radius=c["zone_radius"]),
+        discretisation=Discretisation(spacing=c["spacing"], height=c["height"],
+                                      mpm_duration=c["mpm_duration"], courant=c["courant"],
+                                      dtype=c["dtype"]),
+        flight=FlightConfig(t_end=c["t_end"], j2=c["j2"], margin_capture=c["capture_margin"]))
     params = impact_params(math.radians(c["angle"]), c["speed"], mass, density,
                            math.radians(c["azimuth"]))
-    return GrazingSetup(params, cfg, dict(c), c["frames"])
+    reverse = ReverseMode(None if c["checkpoints"] == "none" else c["checkpoints"])
+    return GrazingSetup(params, cfg, dict(c), c["frames"], reverse)
 
 
 GRAZING = register(Scenario(
     "grazing-mars",
-    "the seed's grazing impact on Mars: approach -> MPM (layered patch on a reflecting "
+    "Massina, Roth & Gray's grazing impact on Mars: approach -> MPM (layered patch on a "
+    "reflecting "
     "sphere, free flight off the grid) -> 7.6 h of orbits; trench and ejecta outcome",
     (
-        Parameter("preset", "rocky-52km", "-", "impactor reading of the seed's Table 2",
+        Parameter("preset", "rocky-52km", "-", "impactor reading of Massina, Roth & Gray's Table 2",
                   choices=tuple(PRESETS)),
         Parameter("angle", 10.0, "deg", "impact angle from the local horizontal",
                   "in (0, 90]", lambda v: 0 < v <= 90),
@@ -84,9 +89,9 @@ GRAZING = register(Scenario(
                   ">= 0", lambda v: v >= 0),
         Parameter("azimuth", 105.0, "deg", "track direction clockwise from north (Valles "
                   "runs WNW-ESE)", "finite", lambda v: True),
-        Parameter("cores", "none", "-", "impactor cores of iron (the seed's Fig. 6: double)",
+        Parameter("cores", "none", "-", "impactor cores of iron (the paper's Fig. 6: double)",
                   choices=tuple(CORES)),
-        at_least("impactor_particles", 111, 1, "-", "particles in the impactor (seed: 111)"),
+        at_least("impactor_particles", 111, 1, "-", "particles in the impactor (the paper: 111)"),
         Parameter("latitude", -13.9, "deg", "contact point latitude (Valles's centre)",
                   "in [-90, 90]", lambda v: -90 <= v <= 90),
         Parameter("longitude", -59.2, "deg", "contact point longitude", "finite",
@@ -107,7 +112,7 @@ GRAZING = register(Scenario(
         Parameter("capture_margin", 0.0, "m", "periapsis margin above the surface", ">= 0",
                   lambda v: v >= 0),
         Parameter("strength", "drucker-prager", "-", "strength model of all materials "
-                  "(elastic: linear elasticity only, as the seed)", choices=STRENGTH_MODELS),
+                  "(elastic: linear elasticity only, as the paper)", choices=STRENGTH_MODELS),
         Parameter("checkpoints", "none", "-", "reverse-mode checkpointing of the MPM loop "
                   "(jaxmpm fit --mode reverse uses sqrt when none)",
                   choices=("none", "sqrt", "all")),

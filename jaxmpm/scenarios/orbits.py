@@ -8,10 +8,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..approach import local_frame
-from ..capture import Criteria
 from ..constants import SI
-from ..gravity import PlanetGravity
+from ..gravity import PlanetGravity, local_frame
+from ..gravity.capture import Criteria
 from .base import Parameter, Scenario, at_least, positive, register
 
 

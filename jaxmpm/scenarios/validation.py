@@ -7,13 +7,10 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from .. import geometry
-from ..boundary import BoxWalls
+from .. import mpm as geometry
 from ..errors import ConfigError
-from ..grid import Grid
-from ..materials import LinearElastic, lame
-from ..mpm import mpm_model
-from ..state import init_state, particles
+from ..mpm import BoxWalls, Grid, LinearElastic, init_state, mpm_model, particles
+from ..mpm.constitutive import lame
 from .base import (
     Parameter,
     Scenario,
@@ -130,7 +127,7 @@ def hertz_velocity_history(h: dict, n: int = 2001):
 
 
 def _balls3d(cfg) -> Setup:
-    """Two identical elastic balls approach along x and collide head-on (the seed's 3D check).
+    """Two identical elastic balls approach along x and collide head-on (the paper's 3D check).
 
     Ball centres at ``x = -(R + gap/2)`` and ``+(R + gap/2)``, velocities ``+-speed`` along
     x; the grid leaves ``padding`` free cells around both balls.

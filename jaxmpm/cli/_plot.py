@@ -1,0 +1,37 @@
+"""``jaxmpm plot``: the figures of any of the project's files, as PNGs."""
+
+from __future__ import annotations
+
+from ..errors import ConfigError
+
+
+def cmd_plot(args) -> int:
+    import os
+
+    from ..io import read
+    from ..plot import plot_run
+
+    read(args.file).close()  # a bad input file is refused before anything is created
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise ConfigError(f"--out = {args.out!r} cannot be written: it is a file, not a "
+                          "directory")
+    try:
+        os.makedirs(args.out, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"--out = {args.out!r} cannot be written: {e.strerror}") from None
+    if not os.access(args.out, os.W_OK):
+        raise ConfigError(f"--out = {args.out!r} cannot be written: permission denied")
+    with read(args.file) as f:
+        kind = f.attrs.get("kind", "mpm")
+    if kind in ("fit", "ensemble", "fit-properties"):
+        from . import _fit
+
+        paths = {"fit": _fit.plot, "ensemble": _fit.plot_ensemble_file,
+                 "fit-properties": _fit.plot_properties}[kind](args.file, args.out)
+    else:
+        paths = plot_run(args.file, args.out)
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+

@@ -1,0 +1,42 @@
+"""The coupling of the regimes: the nested configuration, the material library, frames, the
+target and the impactor, the traced properties, the coupled step and the hand-offs."""
+
+from ._config import Discretisation as Discretisation
+from ._config import FlightConfig as FlightConfig
+from ._config import GrazingConfig as GrazingConfig
+from ._config import Site as Site
+from ._coupled import FREE as FREE
+from ._coupled import LANDED as LANDED
+from ._coupled import ON_GRID as ON_GRID
+from ._coupled import PHASES as PHASES
+from ._coupled import Coupled as Coupled
+from ._coupled import Start as Start
+from ._coupled import budget as budget
+from ._coupled import coupled_step as coupled_step
+from ._coupled import gravity_for as gravity_for
+from ._coupled import initial as initial
+from ._coupled import model_for as model_for
+from ._frames import radial as radial
+from ._frames import site_axes as site_axes
+from ._frames import to_planet as to_planet
+from ._frames import to_site as to_site
+from ._impactor import impactor_materials as impactor_materials
+from ._impactor import unit_ball as unit_ball
+from ._library import LAYERS as LAYERS
+from ._library import MATERIALS as MATERIALS
+from ._library import STRENGTH as STRENGTH
+from ._library import STRENGTH_MODELS as STRENGTH_MODELS
+from ._library import constitutive_for as constitutive_for
+from ._library import material_names as material_names
+from ._library import materials as materials
+from ._library import strength_for as strength_for
+from ._properties import Properties as Properties
+from ._properties import check_properties as check_properties
+from ._properties import properties as properties
+from ._target import Patch as Patch
+from ._target import grid_for as grid_for
+from ._target import patch as patch
+from ._target import patch_rows as patch_rows
+from ._target import row_depths as row_depths
+from ._timestep import n_steps as n_steps
+from ._timestep import time_step as time_step

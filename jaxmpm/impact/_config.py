@@ -1,0 +1,180 @@
+"""The static configuration of a grazing impact: what is compiled, not differentiated.
+
+Nested by what reads it: the patch, the impactor and the physics at the top; the impact
+site, the discretisation of the MPM phase and the free flight in their own groups.  The
+control run depends on everything but the flight group, so its cache key is the
+configuration with that group reset (:meth:`GrazingConfig.without_flight`): a field added
+to any group is in the key exactly when it can change the control run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from ..constants import SI
+from ..errors import ConfigError, require
+from ..gravity import ImpactParams, impact_params
+from ._library import MATERIALS, STRENGTH_MODELS
+
+
+@dataclasses.dataclass(frozen=True)
+class Site:
+    """Where the impact happens and where the approach starts (SI, radians)."""
+
+    latitude: float = math.radians(-13.9)  # contact point (Valles's centre) [rad]
+    longitude: float = math.radians(-59.2)
+    zone_radius: float = 150e3  # collision zone about the contact point [m]
+    start_distance: float = 10 * 3389.5e3  # approach start, from the planet centre [m]
+
+    def __post_init__(self):
+        require(abs(self.latitude) <= math.pi / 2, "latitude", self.latitude,
+                "in [-pi/2, pi/2] rad")
+        require(math.isfinite(self.longitude), "longitude", self.longitude, "finite [rad]")
+        require(self.zone_radius > 0, "zone_radius", self.zone_radius, "> 0 [m]")
+        require(self.start_distance > 0, "start_distance", self.start_distance, "> 0 [m]")
+
+
+@dataclasses.dataclass(frozen=True)
+class Discretisation:
+    """The MPM phase's particles, grid, duration and time step."""
+
+    spacing: float = 36e3  # patch particle spacing along the surface [m]
+    cell: float = 0.0  # MPM cell size [m]; 0: 2 x spacing
+    height: float = 1.5e6  # grid extent above the surface [m]
+    margin: int = 2  # free cells around the patch
+    mpm_duration: float = 600.0  # [s]
+    courant: float = 0.3
+    dtype: str = "float32"
+
+    def __post_init__(self):
+        require(self.spacing > 0 and math.isfinite(self.spacing), "spacing", self.spacing,
+                "a finite number > 0 [m]")
+        require(self.cell >= 0, "cell", self.cell, ">= 0 [m] (0: twice the spacing)")
+        require(self.height > 0, "height", self.height, "> 0 [m]")
+        require(self.margin >= 0, "margin", self.margin, "an integer >= 0")
+        require(self.mpm_duration > 0, "mpm_duration", self.mpm_duration, "> 0 [s]")
+        require(0 < self.courant <= 1, "courant", self.courant, "in (0, 1]")
+        require(self.dtype in ("float32", "float64"), "dtype", self.dtype, "float32 or float64")
+
+    @property
+    def dx(self) -> float:
+        """The MPM cell size [m]."""
+        return self.cell or 2 * self.spacing
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightConfig:
+    """The free flight after the MPM phase and the classification of its end."""
+
+    t_end: float = SI["phobos_month"]  # end of the free flight, from first contact [s]
+    j2: bool = True
+    rtol: float = 1e-9  # free-flight tolerances
+    atol: float = 1e-3
+    margin_capture: float = 0.0  # periapsis margin above the surface for capture [m]
+
+    def __post_init__(self):
+        require(0 < self.rtol < 1, "rtol", self.rtol, "in (0, 1)")
+        require(self.atol > 0, "atol", self.atol, "> 0 [m]")
+        require(self.margin_capture >= 0, "margin_capture", self.margin_capture, ">= 0 [m]")
+
+
+_GROUPS = {"site": Site, "discretisation": Discretisation, "flight": FlightConfig}
+
+
+@dataclasses.dataclass(frozen=True)
+class GrazingConfig:
+    """Static configuration (hashable: a new value compiles anew).  SI units."""
+
+    length: float = 4.4e6  # patch extent along the track (arc) [m]
+    width: float = 1.2e6  # patch extent across the track (arc) [m]
+    upstream: float = 0.2  # fraction of the patch before the contact point
+    layers: tuple[tuple[str, float], ...] = (("topsoil", 10e3), ("ice", 10e3), ("soil", 40e3))
+    impactor_particles: int = 111  # as Massina, Roth & Gray
+    cores: tuple[tuple[str, float, float], ...] = ()  # (material, radius fraction, offset fraction)
+    impactor_material: str = "basalt"
+    strength: str = "drucker-prager"  # or "elastic" (linear elasticity only, as the paper)
+    trench_threshold: float = 0.0  # depth counted as trench [m]; 0: half the top layer's
+    # particle-row spacing (from cfg.layers, also when properties= moves the layers)
+    # nominal parameters: they size the grid and the time step (params may vary around them)
+    nominal_angle: float = math.radians(10.0)
+    nominal_speed: float = 10e3
+    nominal_mass: float = 1.78e18
+    nominal_density: float = 3000.0
+    site: Site = Site()
+    discretisation: Discretisation = Discretisation()
+    flight: FlightConfig = FlightConfig()
+
+    def __post_init__(self):
+        for name, cls in _GROUPS.items():
+            require(isinstance(getattr(self, name), cls), name, getattr(self, name),
+                    f"a jaxmpm.{cls.__name__}")
+        sp = self.discretisation.spacing
+        require(self.length > 0, "length", self.length, "> 0 [m]")
+        require(self.width > 0, "width", self.width, "> 0 [m]")
+        require(0 <= self.upstream < 1, "upstream", self.upstream, "in [0, 1)")
+        require(self.length >= 2 * sp and self.width >= 2 * sp, "spacing", sp,
+                "<= half the patch length and width "
+                f"({min(self.length, self.width) / 2:g} m), so that the trench map has at least "
+                "one bin")
+        require(self.impactor_particles >= 1, "impactor_particles", self.impactor_particles,
+                ">= 1")
+        require(len(self.layers) >= 1, "layers", self.layers, "at least one (name, thickness)")
+        for name, t in self.layers:
+            require(name in MATERIALS, "layer material", name, f"one of {tuple(MATERIALS)}")
+            require(t > 0, f"{name} thickness", t, "> 0 [m]")
+        require(self.impactor_material in MATERIALS, "impactor_material", self.impactor_material,
+                f"one of {tuple(MATERIALS)}")
+        for mat, rf, off in self.cores:
+            require(mat in MATERIALS, "core material", mat, f"one of {tuple(MATERIALS)}")
+            require(0 < rf < 1 and abs(off) + rf <= 1, "core radius/offset", (rf, off),
+                    "radius fraction in (0, 1) and |offset| + radius <= 1")
+        require(self.flight.t_end > self.discretisation.mpm_duration, "t_end", self.flight.t_end,
+                f"> mpm_duration ({self.discretisation.mpm_duration} s)")
+        require(self.strength in STRENGTH_MODELS, "strength", self.strength,
+                f"one of {STRENGTH_MODELS}")
+
+    def replace(self, **changes) -> GrazingConfig:
+        """A copy with fields replaced by name, in whichever group holds them
+        (``cfg.replace(mpm_duration=15.0, j2=False)``); a group may be replaced whole."""
+        top = {f.name for f in dataclasses.fields(self)}
+        groups: dict[str, dict] = {}
+        own = {}
+        for key, value in changes.items():
+            if key in top:
+                own[key] = value
+                continue
+            for name, cls in _GROUPS.items():
+                if key in {f.name for f in dataclasses.fields(cls)}:
+                    groups.setdefault(name, {})[key] = value
+                    break
+            else:
+                raise ConfigError(f"configuration field = {key!r} is invalid: must be one of "
+                                  f"{sorted(self.field_names())}")
+        for name, kw in groups.items():
+            own[name] = dataclasses.replace(own.get(name, getattr(self, name)), **kw)
+        return dataclasses.replace(self, **own)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """Every field's name, the groups' included (what :meth:`replace` takes)."""
+        names = [f.name for f in dataclasses.fields(cls) if f.name not in _GROUPS]
+        for g in _GROUPS.values():
+            names += [f.name for f in dataclasses.fields(g)]
+        return tuple(names)
+
+    def without_flight(self) -> GrazingConfig:
+        """This configuration with the default flight group: what the control run reads."""
+        return dataclasses.replace(self, flight=FlightConfig())
+
+    @property
+    def thickness(self) -> float:
+        return float(sum(self.layer_thicknesses))
+
+    @property
+    def layer_thicknesses(self) -> tuple[float, ...]:
+        return tuple(t for _, t in self.layers)
+
+    def nominal(self) -> ImpactParams:
+        return impact_params(self.nominal_angle, self.nominal_speed, self.nominal_mass,
+                             self.nominal_density)

@@ -1,0 +1,172 @@
+"""The coupled step of the impact regime: MPM for the particles on the grid, free flight
+(kick-drift-kick under the same gravity) for the ones off it, landing for those that fall
+below the surface; and the hand-off from the approach.
+
+The planet's rotation is neglected during the MPM phase (minutes) and the site frame is
+inertial.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Int
+
+from ..constants import SI
+from ..gravity import Impactor, ImpactParams, PlanetGravity, approach, impactor_radius
+from ..mpm import (
+    MPM,
+    AbstractRule,
+    Autodiff,
+    Particles,
+    PointMassGravity,
+    ReflectingSphere,
+    State,
+    kdk,
+    step,
+)
+from ._config import GrazingConfig
+from ._frames import site_axes, to_site
+from ._impactor import impactor_materials, unit_ball
+from ._library import MATERIALS, constitutive_for, material_names
+from ._properties import Properties, check_properties, patch_state
+from ._target import geostatic, grid_for, patch
+from ._timestep import time_step
+
+ON_GRID, FREE, LANDED = 0, 1, 2
+PHASES = ("on grid", "free flight", "landed")
+
+
+class Coupled(eqx.Module):
+    state: State
+    phase: Int[Array, " n"]  # ON_GRID, FREE or LANDED
+
+
+def model_for(cfg, rule: AbstractRule = Autodiff(), props: Properties | None = None) -> MPM:
+    """The MPM model of the impact zone (``rule``: see :class:`jaxmpm.mpm.MPM`; ``simulate``
+    uses the fused rules), with the materials of ``props`` if given."""
+    dtype = jnp.dtype(cfg.discretisation.dtype)
+    R = SI["mars_radius"]
+    with jax.ensure_compile_time_eval():
+        centre = jnp.asarray([0.0, 0.0, -R], dtype)
+        if props is None:
+            mats = constitutive_for(cfg, dtype)
+            bottom = R - cfg.thickness
+        else:
+            check_properties(cfg, props)
+            # in the run's dtype (a float64 table would promote the float32 step)
+            mats = constitutive_for(cfg, dtype, *jax.tree.map(lambda a: a.astype(dtype), (
+                props.elastic, props.strength)))
+            bottom = R - cfg.thickness - jnp.sum(props.layers - jnp.asarray(
+                cfg.layer_thicknesses, props.layers.dtype))
+    grid = grid_for(cfg)
+    return MPM(grid=grid, materials=mats, body_force=PointMassGravity(centre, SI["mars_gm"], dtype),
+               boundaries=(ReflectingSphere(centre, bottom, dtype),),
+               dt=time_step(cfg), mass_cutoff=1e-9 * float(
+                   np.min(patch(cfg).volume) * min(MATERIALS[n][2] for n in mats.names)),
+               scheme="musl", checks=True, rule=rule)
+
+
+class Start(NamedTuple):
+    coupled: Coupled
+    entry_time: Array  # [s] from first contact (negative)
+    axes: Array  # site-frame axes in the planet frame
+    n_patch: int
+
+
+def initial(params: ImpactParams, cfg, adjoint=None,
+            props: Properties | None = None) -> Start:
+    """Patch at rest (geostatic stress) and the impactor at zone entry, in the site frame.
+
+    ``adjoint``: the diffrax adjoint of the approach (``diffrax.ForwardMode()`` for jvp);
+    ``props``: materials and layering (:class:`Properties`; None: the configuration's)."""
+    if props is not None:
+        check_properties(cfg, props)  # before the approach is traced
+    dtype = jnp.dtype(cfg.discretisation.dtype)
+    R = SI["mars_radius"]
+    p = patch(cfg)
+    imp = Impactor(params=params, latitude=jnp.asarray(cfg.site.latitude, params.angle.dtype),
+                   longitude=jnp.asarray(cfg.site.longitude, params.angle.dtype))
+    a = approach(imp, start_distance=cfg.site.start_distance, zone_radius=cfg.site.zone_radius,
+                 rtol=1e-10, adjoint=adjoint)
+    axes = site_axes(jnp.asarray(cfg.site.latitude), jnp.asarray(cfg.site.longitude), params.azimuth)
+    centre = to_site(a.entry_r[None], axes, R)[0]
+    v_site = a.entry_v @ axes.T
+    r_i = impactor_radius(params.mass, params.density)
+    unit = jnp.asarray(unit_ball(cfg.impactor_particles))
+    xi = centre + r_i * unit
+    n_i = cfg.impactor_particles
+    mat_i = impactor_materials(cfg)
+    # the cores are denser: particle masses follow the material densities, scaled so that
+    # the impactor has the requested mass (bulk density = mass / volume)
+    rho_all = (jnp.asarray([MATERIALS[n][2] for n in material_names(cfg)]) if props is None
+               else props.elastic.density.astype(params.mass.dtype))
+    rho = rho_all[mat_i]
+    vol_i = jnp.full(n_i, 4 / 3 * jnp.pi * r_i**3 / n_i)
+    m_i = params.mass * rho / jnp.sum(rho)
+    if props is None:
+        rho_layers = np.array([MATERIALS[n][2] for n in material_names(cfg)])
+        xp, vp, mp = jnp.asarray(p.x), jnp.asarray(p.volume), jnp.asarray(
+            p.volume * rho_layers[p.material])
+        sp = geostatic(cfg, p.x, p.material, jnp.float64)
+    else:
+        xp, vp, mp, sp = patch_state(cfg, props)
+    x = jnp.concatenate([xp.astype(dtype), xi.astype(dtype)])
+    v = jnp.concatenate([jnp.zeros_like(jnp.asarray(p.x)), jnp.broadcast_to(v_site, (n_i, 3))])
+    mass = jnp.concatenate([mp.astype(dtype), m_i.astype(dtype)])
+    volume = jnp.concatenate([vp.astype(dtype), vol_i.astype(dtype)])
+    stress = jnp.concatenate([sp.astype(dtype), jnp.zeros((n_i, 6), dtype)])
+    parts = Particles(x=x, v=v.astype(dtype), mass=mass.astype(dtype),
+                      volume=volume.astype(dtype), stress=stress.astype(dtype),
+                      material=jnp.concatenate([jnp.asarray(p.material), jnp.asarray(mat_i)]))
+    st = State(particles=parts, time=a.entry_time.astype(dtype), step=jnp.zeros((), jnp.int32))
+    grid = grid_for(cfg)
+    x = eqx.error_if(x, ~jnp.all(grid.contains(xi.astype(dtype))),
+                     "jaxmpm: the impactor at zone entry lies outside the MPM grid; raise "
+                     "height or zone_radius, or move the nominal parameters closer")
+    if props is not None:
+        x = eqx.error_if(x, ~jnp.all(grid.contains(x[:len(p.x)])),
+                         "jaxmpm: patch particles lie below the MPM grid (properties.layers "
+                         "thicker than the configuration's layers by more than the grid margin)")
+    st = eqx.tree_at(lambda q: q.particles.x, st, x)
+    phase = jnp.zeros(x.shape[0], jnp.int32)
+    return Start(Coupled(st, phase), a.entry_time, axes, len(p.x))
+
+
+def coupled_step(model: MPM, c: Coupled) -> Coupled:
+    """One step: MPM for the particles on the grid, kick-drift-kick for the free ones,
+    landing for free ones that fall below the surface."""
+    p = c.state.particles
+    R = SI["mars_radius"]
+    on = model.grid.contains(p.x) & (c.phase != LANDED)
+    new = step(model, c.state, active=on)
+    free = ~on & (c.phase != LANDED)
+    xk, vk = kdk(model.body_force, p.x, p.v, model.dt)
+    x = jnp.where(free[:, None], xk, new.particles.x)
+    v = jnp.where(free[:, None], vk, new.particles.v)
+    rc = x + jnp.asarray([0.0, 0.0, R], x.dtype)  # from the planet centre
+    landed = (c.phase == LANDED) | (free & (jnp.sum(rc * rc, -1) < R * R))
+    v = jnp.where(landed[:, None], 0.0, v)
+    phase = jnp.where(landed, LANDED, jnp.where(model.grid.contains(x), ON_GRID, FREE))
+    parts = eqx.tree_at(lambda q: (q.x, q.v), new.particles, (x, v))
+    return Coupled(State(parts, new.time, new.step), phase.astype(jnp.int32))
+
+
+def budget(c: Coupled) -> dict[str, Array]:
+    """Mass on the grid, in free flight and landed; total momentum (for the budgets)."""
+    p = c.state.particles
+    m = p.mass.astype(jnp.float64) if jax.config.jax_enable_x64 else p.mass
+    return {"time": c.state.time,
+            "mass_on_grid": jnp.sum(jnp.where(c.phase == ON_GRID, m, 0.0)),
+            "mass_free": jnp.sum(jnp.where(c.phase == FREE, m, 0.0)),
+            "mass_landed": jnp.sum(jnp.where(c.phase == LANDED, m, 0.0)),
+            "momentum": jnp.sum(m[:, None] * p.v.astype(m.dtype), 0)}
+
+
+def gravity_for(cfg: GrazingConfig) -> PlanetGravity:
+    """Mars's gravity for the free flight (point mass, and J2 unless switched off)."""
+    return PlanetGravity(j2=SI["mars_j2"] if cfg.flight.j2 else 0.0)

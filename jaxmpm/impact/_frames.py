@@ -1,0 +1,48 @@
+"""Frames of the grazing impact.
+
+The *site frame* has its origin at the contact point on the surface, ``z`` up, ``x`` along
+the track (the horizontal direction of the impactor's velocity), ``y = z x x`` across it;
+the planet centre is at ``(0, 0, -R)``.  MPM runs in this frame (local coordinates keep
+float32 resolution); free flight after the MPM phase runs in the planet-centred frame
+(``z`` the rotation axis), where J2 is defined.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..constants import SI
+from ..gravity import local_frame
+
+
+def site_axes(latitude, longitude, azimuth):
+    """Unit vectors of the site frame's x (along track), y (across), z (up), in the
+    planet-centred frame, as the rows of a 3 x 3 matrix."""
+    up, north, east = local_frame(latitude, longitude)
+    along = jnp.cos(azimuth) * north + jnp.sin(azimuth) * east
+    return jnp.stack([along, jnp.cross(up, along), up])
+
+
+def to_planet(x, axes, R):
+    """Site-frame positions -> planet-centred."""
+    return (x + jnp.asarray([0.0, 0.0, R], x.dtype)) @ axes.astype(x.dtype)
+
+
+def to_site(r, axes, R):
+    return r @ axes.T.astype(r.dtype) - jnp.asarray([0.0, 0.0, R], r.dtype)
+
+
+def surface_point(s, w, r, R):
+    """Site-frame point at arc ``s`` along and ``w`` across the track, radius ``r``."""
+    phi, lam = s / R, w / R
+    u = np.stack([np.sin(phi) * np.cos(lam), np.sin(lam), np.cos(phi) * np.cos(lam)], -1)
+    return u * r[..., None] - np.array([0.0, 0.0, R])
+
+
+def radial(x):
+    """Depth below the surface and the outward radial unit vector of site-frame points."""
+    R = SI["mars_radius"]
+    rc = x + np.array([0.0, 0.0, R])
+    r = np.linalg.norm(rc, axis=-1)
+    return R - r, rc / r[:, None]

@@ -1,0 +1,12 @@
+"""HDF5 files: the writer base with a schema version per file kind, the run files' writers,
+and reading with clear errors."""
+
+from ._base import SCHEMA_VERSIONS as SCHEMA_VERSIONS
+from ._base import FileWriter as FileWriter
+from ._base import check_writable as check_writable
+from ._files import FRAGMENT_ELEMENTS as FRAGMENT_ELEMENTS
+from ._files import GrazingWriter as GrazingWriter
+from ._files import OrbitWriter as OrbitWriter
+from ._files import RunWriter as RunWriter
+from ._files import read as read
+from ._files import read_fragments as read_fragments

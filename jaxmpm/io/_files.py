@@ -1,0 +1,282 @@
+"""HDF5 run files: written as the run goes, schema versioned, SI units on every dataset.
+
+Schema version 1 (documented in README.md, "Output files"):
+
+    /                     attrs: schema_version, jaxmpm_version, scenario, status
+                          ("running" | "complete" | "interrupted" | "failed: ..."),
+                          complete (bool), steps_total, steps_done, dt [s], dim, created
+    /config               attrs: every scenario parameter (the full configuration), and
+                          config_json (the same, as JSON)
+    /grid                 attrs: origin [m], dx [m], cells
+    /materials/*          names; youngs_modulus [Pa], poissons_ratio [1], density [kg/m^3]
+    /particles/*          material [1], body [1], mass [kg] (kg/m in 2D)
+    /bodies               attrs: names
+    /diagnostics/*        time [s], kinetic_energy [J], strain_energy [J], momentum [kg m/s]
+                          (T x dim), mass [kg], body_momentum [kg m/s] (T x B x dim); one row
+                          for the initial state and one per step.  2D runs are per unit
+                          thickness (J/m, kg/m, kg/s).
+    /snapshots/*          time [s], step [1], x [m] (F x n x dim), v [m/s], stress [Pa]
+                          (F x n x v, Voigt xx,yy,(zz,yz,zx,)xy), volume [m^3] (m^2 in 2D)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+import h5py
+import numpy as np
+
+from ..errors import ConfigError
+from ._base import SCHEMA_VERSIONS, FileWriter
+
+FRAGMENT_ELEMENTS = (("a", "m"), ("e", "1"), ("i", "rad"), ("a_eq", "m"), ("periapsis", "m"),
+                     ("apoapsis", "m"))
+
+
+def _units_2d(unit: str, dim: int) -> str:
+    per_length = {"J": "J/m", "kg": "kg/m", "kg m/s": "kg/s", "m^3": "m^2"}
+    return per_length.get(unit, unit) if dim == 2 else unit
+
+
+class _RunFile(FileWriter):
+    """A run file: the scenario, the configuration and a status."""
+
+    def __init__(self, path, kind: str, scenario: str, version: str, config: dict):
+        super().__init__(path, kind, "--out", jaxmpm_version=version, scenario=scenario,
+                         status="running", complete=False)
+        cfg = self.f.create_group("config")
+        for k, v in config.items():
+            cfg.attrs[k] = v
+        cfg.attrs["config_json"] = json.dumps(config, sort_keys=True)
+
+    def _fragments(self, parent, frags, linking_length: float) -> None:
+        """``fragments/``: count, mass, centre-of-mass state and elements of each fragment."""
+        g = parent.create_group("fragments")
+        g.attrs["linking_length"] = linking_length
+        g.attrs["linking_length_units"] = "m"
+        cols = {"count": ([f.count for f in frags], "1"), "mass": ([f.mass for f in frags], "kg"),
+                "r": (np.reshape([f.r for f in frags], (-1, 3)), "m"),
+                "v": (np.reshape([f.v for f in frags], (-1, 3)), "m/s")}
+        for key, unit in FRAGMENT_ELEMENTS:
+            cols[key] = ([f.elements[key] for f in frags], unit)
+        for k, (v, unit) in cols.items():
+            self._data(g, k, np.asarray(v, float if k != "count" else int), unit)
+
+    def close(self, status: str) -> None:
+        if not self.f:
+            return
+        self.f.attrs["status"] = status
+        self.f.attrs["complete"] = status == "complete"
+        super().close()
+
+
+class RunWriter(_RunFile):
+    """Appends MPM diagnostics and snapshots, flushing after every chunk."""
+
+    def __init__(self, path, setup, scenario: str, version: str):
+        super().__init__(path, "mpm", scenario, version, setup.config)
+        f, m, s = self.f, setup.model, setup.state.particles
+        dim = m.dim
+        self.dim = dim
+        f.attrs.update(steps_total=setup.n_steps, steps_done=0, dt=m.dt, dim=dim)
+        g = f.create_group("grid")
+        g.attrs.update(origin=m.grid.origin, dx=m.grid.dx, cells=m.grid.cells, units="m")
+        mat = f.create_group("materials")
+        mat.attrs["names"] = list(m.materials.names)
+        for name, unit in (("youngs_modulus", "Pa"), ("poissons_ratio", "1"),
+                           ("density", "kg/m^3")):
+            self._data(mat, name, np.asarray(getattr(m.materials.elastic, name)), unit)
+        part = f.create_group("particles")
+        self._data(part, "material", np.asarray(s.material), "1")
+        self._data(part, "body", setup.body_id, "1")
+        self._data(part, "mass", np.asarray(s.mass), _units_2d("kg", dim))
+        f.create_group("bodies").attrs["names"] = list(setup.bodies)
+        self.diag = f.create_group("diagnostics")
+        self.snap = f.create_group("snapshots")
+        self.f.flush()
+
+    DIAG_UNITS = {"time": "s", "kinetic_energy": "J", "strain_energy": "J",
+                  "momentum": "kg m/s", "mass": "kg", "body_momentum": "kg m/s"}
+
+    def append_diagnostics(self, rows: dict[str, Any]) -> None:
+        for k, v in rows.items():
+            self._append(self.diag, k, v, _units_2d(self.DIAG_UNITS[k], self.dim))
+
+    def append_snapshot(self, state, step: int) -> None:
+        p = state.particles
+        for name, value, unit in (("time", [float(state.time)], "s"), ("step", [step], "1"),
+                                  ("x", p.x[None], "m"), ("v", p.v[None], "m/s"),
+                                  ("stress", p.stress[None], "Pa"),
+                                  ("volume", p.volume[None], _units_2d("m^3", self.dim))):
+            self._append(self.snap, name, value, unit)
+
+    def progress(self, steps_done: int) -> None:
+        self.f.attrs["steps_done"] = steps_done
+        self.f.flush()
+
+
+
+class OrbitWriter(_RunFile):
+    """Writes the outcome of a test-particle propagation chunk by chunk."""
+
+    OUTCOME_UNITS = {"fate": "1", "class": "1", "t": "s", "r": "m", "v": "m/s",
+                     "capture_weight": "1", "a": "m", "e": "1", "i": "rad", "raan": "rad",
+                     "argp": "rad", "true_anomaly": "rad", "mean_anomaly": "rad",
+                     "periapsis": "m", "apoapsis": "m", "a_eq": "m", "energy": "J/kg",
+                     "steps": "1"}
+
+    def __init__(self, path, setup, scenario: str, version: str, fates, classes):
+        super().__init__(path, "orbits", scenario, version, setup.config)
+        f = self.f
+        f.attrs.update(particles_total=len(setup.mass), particles_done=0)
+        ini = f.create_group("initial")
+        self._data(ini, "r", setup.r0, "m")
+        self._data(ini, "v", setup.v0, "m/s")
+        self._data(ini, "mass", setup.mass, "kg")
+        self.out = f.create_group("outcome")
+        self.out.attrs["fates"] = list(fates)
+        self.out.attrs["classes"] = list(classes)
+        f.flush()
+
+    def append(self, rows: dict) -> None:
+        for k, v in rows.items():
+            self._append(self.out, k, v, self.OUTCOME_UNITS[k])
+        self.f.attrs["particles_done"] = self.out["class"].shape[0]
+        self.f.flush()
+
+    def write_fragments(self, frags, linking_length: float) -> None:
+        self._fragments(self.f, frags, linking_length)
+        self.f.flush()
+
+
+class GrazingWriter(_RunFile):
+    """A grazing-impact run: MPM budgets and snapshots chunk by chunk, a resumable
+    checkpoint of the coupled state after every chunk, then the outcome."""
+
+    BUDGET_UNITS = {"time": "s", "mass_on_grid": "kg", "mass_free": "kg", "mass_landed": "kg",
+                    "momentum": "kg m/s"}
+    CHECKPOINT = ("x", "v", "mass", "volume", "stress", "material")
+
+    def __init__(self, path, setup, scenario: str, version: str, model, start, steps_total):
+        super().__init__(path, "grazing", scenario, version, setup.config)
+        f = self.f
+        f.attrs.update(steps_total=steps_total, steps_done=0, dt=model.dt, dim=3, stage="mpm",
+                       entry_time=float(start.entry_time))
+        g = f.create_group("grid")
+        g.attrs.update(origin=model.grid.origin, dx=model.grid.dx, cells=model.grid.cells,
+                       units="m")
+        mat = f.create_group("materials")
+        mat.attrs["names"] = list(model.materials.names)
+        for name, unit in (("youngs_modulus", "Pa"), ("poissons_ratio", "1"),
+                           ("density", "kg/m^3")):
+            self._data(mat, name, np.asarray(getattr(model.materials.elastic, name)), unit)
+        p = start.coupled.state.particles
+        part = f.create_group("particles")
+        self._data(part, "material", np.asarray(p.material), "1")
+        body = np.zeros(p.mass.shape[0], np.int32)
+        body[start.n_patch:] = 1
+        self._data(part, "body", body, "1")
+        self._data(part, "mass", np.asarray(p.mass), "kg")
+        self._data(part, "x0", np.asarray(p.x), "m")
+        f.create_group("bodies").attrs["names"] = ["patch", "impactor"]
+        self._data(f, "site_axes", np.asarray(start.axes), "1")
+        f.create_group("budget")
+        f.create_group("snapshots")
+        f.flush()
+
+    def append_chunk(self, rows, coupled, steps_done: int) -> None:
+        for k, v in rows.items():
+            self._append(self.f["budget"], k, v, self.BUDGET_UNITS[k])
+        self.snapshot(coupled)
+        self.checkpoint(coupled, steps_done)
+
+    def snapshot(self, c) -> None:
+        p = c.state.particles
+        snap = self.f["snapshots"]
+        for name, value, unit in (("time", [float(c.state.time)], "s"), ("x", p.x[None], "m"),
+                                  ("phase", c.phase[None], "1"),
+                                  ("stress", p.stress[None], "Pa")):
+            self._append(snap, name, np.asarray(value), unit)
+
+    def checkpoint(self, c, steps_done: int) -> None:
+        """Overwrite the resumable state (the whole coupled state, exactly)."""
+        if "checkpoint" in self.f:
+            del self.f["checkpoint"]
+        g = self.f.create_group("checkpoint")
+        p = c.state.particles
+        for name in self.CHECKPOINT:
+            self._data(g, name, np.asarray(getattr(p, name)), {
+                "x": "m", "v": "m/s", "mass": "kg", "volume": "m^3", "stress": "Pa",
+                "material": "1"}[name])
+        self._data(g, "phase", np.asarray(c.phase), "1")
+        self._data(g, "time", np.asarray(c.state.time), "s")
+        self._data(g, "step", np.asarray(c.state.step), "1")
+        self.f.attrs["steps_done"] = steps_done
+        self.f.flush()
+
+    @classmethod
+    def reopen(cls, path):
+        """Open an interrupted run for appending (``--resume``)."""
+        self = cls.__new__(cls)
+        self.path = os.fspath(path)
+        self.f = h5py.File(self.path, "r+")
+        self.f.attrs["status"] = "running"
+        return self
+
+    def write_outcome(self, trench, ejecta, fragments, linking_length) -> None:
+        if "outcome" in self.f:
+            del self.f["outcome"]
+        out = self.f.create_group("outcome")
+        t = out.create_group("trench")
+        units = {"depth": "m", "top_material": "1", "s_centres": "m", "w_centres": "m",
+                 "width": "m", "length": "m", "max_depth": "m", "volume": "m^3",
+                 "ice_exposed_area": "m^2", "soft_volume": "m^3", "smooth_depth": "m"}
+        for k, unit in units.items():
+            self._data(t, k, np.asarray(getattr(trench, k)), unit)
+        e = out.create_group("ejecta")
+        units = {"fate": "1", "klass": "1", "t": "s", "r": "m", "v": "m/s",
+                 "capture_weight": "1", "captured_mass": "kg", "escaped_mass": "kg",
+                 "reimpacted_mass": "kg", "grid_mass": "kg", "soft_captured_mass": "kg"}
+        for k, unit in units.items():
+            self._data(e, "class" if k == "klass" else k, np.asarray(getattr(ejecta, k)), unit)
+        e.attrs["classes"] = ["captured", "re-impacted", "escaped"]
+        e.attrs["class_minus_one"] = "on the grid at the end of the MPM phase"
+        self._fragments(out, fragments, linking_length)
+        self.f.attrs["stage"] = "done"
+        self.f.flush()
+
+
+def read_fragments(g) -> list:
+    """The fragments stored by a writer's ``fragments/`` group."""
+    from ..gravity.capture import Fragment
+
+    return [Fragment(int(g["count"][k]), float(g["mass"][k]), g["r"][k], g["v"][k],
+                     {key: float(g[key][k]) for key, _ in FRAGMENT_ELEMENTS})
+            for k in range(g["mass"].shape[0])]
+
+
+def read(path, name: str = "FILE") -> h5py.File:
+    """Open a run file for reading, with a clear error (naming ``name``) if it is not one."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise ConfigError(f"{name} = {path!r} is invalid: it is a directory, not a run file")
+    if not os.path.isfile(path):
+        raise ConfigError(f"{name} = {path!r} is invalid: no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise ConfigError(f"{name} = {path!r} is invalid: not an HDF5 file") from None
+    if "schema_version" not in f.attrs:
+        f.close()
+        raise ConfigError(f"{name} = {path!r} is invalid: not a jaxmpm run file "
+                          "(no schema_version)")
+    kind = str(f.attrs.get("kind", "mpm"))
+    known = SCHEMA_VERSIONS.get(kind, max(SCHEMA_VERSIONS.values()))
+    if int(f.attrs["schema_version"]) > known:
+        v = int(f.attrs["schema_version"])
+        f.close()
+        raise ConfigError(f"{name} = {path!r} has schema_version {v}: this jaxmpm reads "
+                          f"{kind} files of schema <= {known}; upgrade jaxmpm")
+    return f

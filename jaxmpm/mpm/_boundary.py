@@ -1,0 +1,130 @@
+"""Boundary conditions on nodal velocities (and, for the sphere, on particles).
+
+Semantics, with ``n`` the unit normal pointing out of the obstacle into the free region:
+
+* ``sticky``:   ``v <- 0``
+* ``slip``:     ``v <- v - n (v . n)``
+* ``separate``: ``v <- v - n min(v . n, 0)`` (motion into the obstacle removed, leaving allowed)
+
+Conditions act on nodal momentum, which is nodal velocity times a positive mass, so the
+same projection applies.
+"""
+
+from __future__ import annotations
+
+import abc
+import functools
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ..errors import ConfigError, require
+from ._grid import Grid
+
+KINDS = ("none", "sticky", "slip", "separate")
+
+
+def project(kind: str, v, n):
+    """Apply a boundary ``kind`` to velocities ``v`` with outward normals ``n``."""
+    vn = jnp.sum(v * n, axis=-1, keepdims=True)
+    if kind == "sticky":
+        return jnp.zeros_like(v)
+    if kind == "slip":
+        return v - n * vn
+    if kind == "separate":
+        return v - n * jnp.minimum(vn, 0)
+    raise ConfigError(f"boundary kind = {kind!r} is invalid: must be one of {KINDS[1:]}")
+
+
+class AbstractBoundary(eqx.Module):
+    @abc.abstractmethod
+    def apply_grid(self, grid: Grid, nodes: Float[Array, "nodes dim"],
+                   p: Float[Array, "nodes dim"]) -> Float[Array, "nodes dim"]:
+        """Constrain nodal momentum (or velocity) ``p`` at node positions ``nodes``."""
+
+    def apply_particles(self, x, v):
+        """Constrain particle velocities; most boundaries act on the grid only."""
+        return v
+
+
+class BoxWalls(AbstractBoundary):
+    """Walls on the faces of the grid box.
+
+    Attributes:
+        kinds: per axis a pair ``(low, high)`` of boundary kinds (``none`` for an open face).
+        layers: how many node layers at each face belong to the wall (>= 1).
+    """
+
+    kinds: tuple[tuple[str, str], ...] = eqx.field(static=True)
+    layers: int = eqx.field(static=True, default=1)
+
+    def __check_init__(self):
+        for pair in self.kinds:
+            for k in pair:
+                require(k in KINDS, "wall kind", k, f"one of {KINDS}")
+        require(self.layers >= 1, "wall layers", self.layers, "an integer >= 1")
+
+    def apply_grid(self, grid, nodes, p):
+        require(len(self.kinds) == grid.dim, "wall kinds", self.kinds,
+                f"one (low, high) pair per axis ({grid.dim})")
+        keep, separate = _wall_masks(grid, self.kinds, self.layers)
+        if keep is not None:  # sticky and slip: one static per-component multiplier
+            p = p * jnp.asarray(keep, p.dtype)
+        for axis, sign, mask in separate:
+            n = np.zeros(grid.dim)
+            n[axis] = sign
+            separated = project("separate", p, jnp.asarray(n, p.dtype))
+            p = jnp.where(jnp.asarray(mask)[:, None], separated, p)
+        return p
+
+
+@functools.lru_cache(maxsize=32)
+def _wall_masks(grid: Grid, kinds, layers):
+    """Static masks of the wall nodes: a (nodes, dim) 0/1 multiplier for sticky and slip
+    faces (None if there are none), and (axis, sign, node mask) for separate faces."""
+    idx = np.indices(grid.shape).reshape(grid.dim, -1).T
+    keep = np.ones((idx.shape[0], grid.dim))
+    separate = []
+    for axis, (low, high) in enumerate(kinds):
+        for kind, sign, mask in ((low, 1.0, idx[:, axis] < layers),
+                                 (high, -1.0, idx[:, axis] > grid.cells[axis] - layers)):
+            if kind == "sticky":
+                keep[mask] = 0.0
+            elif kind == "slip":
+                keep[mask, axis] = 0.0
+            elif kind == "separate" and mask.any():
+                separate.append((axis, sign, mask))
+    return (None if keep.all() else keep), tuple(separate)
+
+
+class ReflectingSphere(AbstractBoundary):
+    """A rigid sphere (the rest of the planet): nodes and particles inside it lose the
+    velocity component that points into it (``separate`` semantics).
+
+    Attributes:
+        centre: sphere centre [m] in grid coordinates.
+        radius: sphere radius [m].
+    """
+
+    centre: Float[Array, " dim"]
+    radius: Float[Array, ""]
+
+    def __init__(self, centre, radius, dtype=None):
+        self.centre = jnp.asarray(centre, dtype)
+        self.radius = jnp.asarray(radius, dtype)
+
+    def _constrain(self, x, v):
+        r = x - self.centre.astype(x.dtype)
+        d2 = jnp.sum(r * r, axis=-1, keepdims=True)
+        inside = d2 < self.radius.astype(x.dtype) ** 2
+        safe = jnp.where(d2 > 0, d2, 1.0)  # double where: finite gradients at the centre
+        n = jnp.where(d2 > 0, r / jnp.sqrt(safe), 0.0)
+        return jnp.where(inside, project("separate", v, n), v)
+
+    def apply_grid(self, grid, nodes, p):
+        return self._constrain(nodes.astype(p.dtype), p)
+
+    def apply_particles(self, x, v):
+        return self._constrain(x, v)

@@ -1,0 +1,68 @@
+"""The background grid: a uniform Cartesian box of nodes (static discretisation).
+
+Nodes sit at ``origin + dx * index``; cell ``c`` spans nodes ``c`` and ``c + 1`` along
+every axis.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ..errors import require
+
+
+class Grid(eqx.Module):
+    """A uniform Cartesian grid: static discretisation, no array leaves.
+
+    Attributes:
+        origin: position of node 0 [m], one entry per axis.
+        dx: node spacing [m] (equal along every axis).
+        cells: number of cells per axis; there are ``cells + 1`` nodes per axis.
+    """
+
+    origin: tuple[float, ...] = eqx.field(static=True)
+    dx: float = eqx.field(static=True)
+    cells: tuple[int, ...] = eqx.field(static=True)
+
+    def __init__(self, origin, dx, cells):
+        self.origin = tuple(float(o) for o in origin)
+        self.dx = float(dx)
+        self.cells = tuple(int(c) for c in cells)
+
+    def __check_init__(self):
+        require(len(self.origin) in (2, 3), "grid dimension", len(self.origin), "2 or 3")
+        require(len(self.cells) == len(self.origin), "grid cells", self.cells,
+                f"one count per axis ({len(self.origin)})")
+        require(all(c >= 1 for c in self.cells), "grid cells", self.cells, "all >= 1")
+        require(self.dx > 0 and np.isfinite(self.dx), "grid dx", self.dx, "a finite number > 0 [m]")
+
+    @property
+    def dim(self) -> int:
+        return len(self.cells)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Number of nodes per axis."""
+        return tuple(c + 1 for c in self.cells)
+
+    @property
+    def num_nodes(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def upper(self) -> tuple[float, ...]:
+        """Position of the last node along every axis [m]."""
+        return tuple(o + c * self.dx for o, c in zip(self.origin, self.cells))
+
+    def node_positions(self, dtype=jnp.float32) -> Float[Array, "*nodes dim"]:
+        axes = [o + self.dx * jnp.arange(n, dtype=dtype) for o, n in zip(self.origin, self.shape)]
+        return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
+
+    def contains(self, x: Float[Array, "n dim"]) -> Array:
+        """True where a particle lies inside the grid (its whole stencil exists)."""
+        lo = jnp.asarray(self.origin, x.dtype)
+        hi = jnp.asarray(self.upper, x.dtype)
+        return jnp.all((x >= lo) & (x < hi), axis=-1)

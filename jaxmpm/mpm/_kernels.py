@@ -1,0 +1,139 @@
+"""Pointwise pieces of the MPM step, shared by the MUSL sequence and the derivative rules.
+
+Each is a function of per-particle, per-particle-node or per-node arrays, with no transfer
+inside: the fused derivative rules differentiate them with ``jax.jvp`` / ``jax.vjp`` and
+carry the transfers themselves.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .constitutive import strain_to_voigt, voigt_to_tensor
+
+
+def divide(p, m, cutoff):
+    """``p / m`` where ``m > cutoff``, else 0, with finite gradients (double where).
+
+    Written as ``p * (1/m)``: the JVP of a quotient forms ``p dm`` before dividing by
+    ``m^2``, which overflows float32 for planetary masses (1e21 kg m/s x 1e17 kg); the
+    reciprocal's tangent ``-dm / m^2`` stays in range.
+    """
+    active = m > cutoff
+    inv = jnp.where(active, 1.0 / jnp.where(active, m, 1.0), 0.0)
+    return p * inv[:, None]
+
+
+def keep(active, new, old):
+    """``new`` for the active particles, ``old`` (or a scalar) for the others."""
+    return jnp.where(active.reshape((-1,) + (1,) * (jnp.ndim(new) - 1)), new, old)
+
+
+def materialise(step, *a):
+    """Compute ``a`` once, here, before the transfers read it.
+
+    Without this XLA fuses the producer of a gathered nodal array (the grid update: body
+    force, divisions, the sphere's normals) into the gather, recomputing it for every
+    particle-node read and channel: at 12,000 particles the primal G2P cost 1.7 ms of a
+    6 ms step (``benchmarks/RESULTS.md``), and the fused forward rule's transfers 2x.
+    A conditional is a fusion boundary on every backend (``optimization_barrier`` is
+    dropped before fusion on the CPU); its predicate (``step >= 0``) always holds, but the
+    compiler cannot know it, and the other branch would give NaN, which the step's checks
+    stop."""
+    out = jax.lax.cond(step >= 0, lambda: a, lambda: tuple(jnp.full_like(x, jnp.nan) for x in a))
+    return out[0] if len(a) == 1 else out
+
+
+def accumulate(x):
+    """Sum over the first axis, in float64 when it is enabled (energy sums of float32 runs)."""
+    wide = jnp.float64 if jax.config.jax_enable_x64 else x.dtype
+    return jnp.sum(x.astype(wide), axis=0)
+
+
+# The per-particle contractions below (3x3 by 3x8) are written as broadcast-multiply-sum,
+# not einsum: XLA fuses them into the surrounding loops, while a batched dot_general of
+# such tiny matrices costs, on the CPU, a quarter of the primal step and most of a
+# vmapped forward-mode step (measured at 12,000 particles).
+def nodal_mass(N: Float[Array, "n k"], m: Float[Array, " n"]) -> Float[Array, "n k"]:
+    """``N_ip m_p``: each particle's mass share at its stencil nodes."""
+    return N * m[:, None]
+
+
+def stress_gradient(stress, G) -> Float[Array, "n k dim"]:
+    """``sigma_p . grad N_ip`` (the internal force is ``-V_p`` times it)."""
+    sigma = voigt_to_tensor(stress, G.shape[-1])  # (n, dim, dim)
+    return jnp.sum(sigma[:, None, :, :] * G[:, :, None, :], -1)
+
+
+def mass_momentum(Nm, v) -> Float[Array, "n k c"]:
+    """Channels ``N m`` and ``N m v`` of the first scatter."""
+    return jnp.concatenate([Nm[..., None], Nm[..., None] * v[:, None]], -1)
+
+
+def internal_force(V, sG) -> Float[Array, "n k dim"]:
+    """``f_ip = -V_p sigma_p . grad N_ip``."""
+    return -V[:, None, None] * sG
+
+
+def first_scatter(Nm, v, V, sG) -> Float[Array, "n k c"]:
+    """Channels of MUSL's first scatter: mass, momentum and internal force."""
+    return jnp.concatenate([mass_momentum(Nm, v), internal_force(V, sG)], -1)
+
+
+def momentum(Nm, v) -> Float[Array, "n k dim"]:
+    """``N_ip m_p v_p``: the remap's channels."""
+    return Nm[..., None] * v[:, None]
+
+
+def gather_sum(N, gathered) -> Float[Array, "n c"]:
+    """``sum_i N_ip g_i`` of values gathered at the stencil nodes."""
+    return jnp.sum(N[..., None] * gathered, axis=1)
+
+
+def velocity_gradient(gv, G) -> Float[Array, "n dim dim"]:
+    """``L_pab = sum_i v_ia dN_ip/dx_b``."""
+    return jnp.sum(gv[..., :, None] * G[..., None, :], axis=1)
+
+
+def strain_increment(L, dt):
+    """``d eps = dt sym(L)`` (tensor)."""
+    return (0.5 * dt) * (L + jnp.swapaxes(L, -1, -2))
+
+
+def stress_volume(model, material, L, stress, volume):
+    """Stress (the constitutive model's update) and volume ``V (1 + tr d eps)`` after a
+    step with velocity gradient ``L``."""
+    de = strain_increment(L, model.dt)
+    stress = model.materials.update(material, strain_to_voigt(de), stress)
+    return stress, volume * (1.0 + jnp.trace(de, axis1=-2, axis2=-1))
+
+
+def constrain(model, nodes, p):
+    """The boundary conditions on nodal momentum (or velocity)."""
+    for b in model.boundaries:
+        p = b.apply_grid(model.grid, nodes, p)
+    return p
+
+
+def constrain_particles(model, x, v):
+    """The boundary conditions that act on particle velocities (the reflecting sphere)."""
+    for b in model.boundaries:
+        v = b.apply_particles(x, v)
+    return v
+
+
+def grid_update(model, nodes, m, mom, f):
+    """Nodal acceleration and updated velocity from nodal mass, momentum and force:
+    ``f += m b(x_i)``, ``p^{n+1} = p + dt f`` under the boundary conditions,
+    ``v^{n+1} = p^{n+1} / m``, ``a = (v^{n+1} - p / m) / dt``."""
+    f = f + m[:, None] * model.body_force.acceleration(nodes)
+    v_old = divide(mom, m, model.mass_cutoff)
+    v_new = divide(constrain(model, nodes, mom + model.dt * f), m, model.mass_cutoff)
+    return (v_new - v_old) / model.dt, v_new
+
+
+def nodal_velocity(model, nodes, mom, m):
+    """Constrained nodal velocity from nodal momentum and mass (the remap's division)."""
+    return divide(constrain(model, nodes, mom), m, model.mass_cutoff)

@@ -1,0 +1,77 @@
+"""Particle and simulation state: pytrees of arrays, particle-first ``(n, ...)``."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from ..errors import ConfigError
+
+
+class Particles(eqx.Module):
+    """Material points.
+
+    Attributes:
+        x: positions [m], ``(n, dim)``.
+        v: velocities [m/s], ``(n, dim)``.
+        mass: masses [kg] (per unit thickness in 2D), ``(n,)``.
+        volume: current volumes [m^3] (m^2 in 2D), ``(n,)``.
+        stress: Cauchy stress in Voigt form [Pa], ``(n, 3)`` in 2D, ``(n, 6)`` in 3D.
+        material: material id, an index into the model's material table, ``(n,)``.
+    """
+
+    x: Float[Array, "n dim"]
+    v: Float[Array, "n dim"]
+    mass: Float[Array, " n"]
+    volume: Float[Array, " n"]
+    stress: Float[Array, "n v"]
+    material: Int[Array, " n"]
+
+    def __check_init__(self):
+        n, dim = self.x.shape[-2:]
+        if n == 0:
+            raise ConfigError("particle count = 0 is invalid: must be >= 1")
+        if dim not in (2, 3):
+            raise ConfigError(f"particle dimension = {dim} is invalid: must be 2 or 3")
+
+    @property
+    def count(self) -> int:
+        return self.x.shape[-2]
+
+    @property
+    def dim(self) -> int:
+        return self.x.shape[-1]
+
+
+def particles(x, v, mass, volume, material=None, stress=None, dtype=None) -> Particles:
+    """Build :class:`Particles` with zero initial stress and material 0 unless given."""
+    x = jnp.asarray(x, dtype)
+    dtype = x.dtype
+    n, dim = x.shape
+    v = jnp.broadcast_to(jnp.asarray(v, dtype), (n, dim))
+    mass = jnp.broadcast_to(jnp.asarray(mass, dtype), (n,))
+    volume = jnp.broadcast_to(jnp.asarray(volume, dtype), (n,))
+    nv = 3 if dim == 2 else 6
+    stress = jnp.zeros((n, nv), dtype) if stress is None else jnp.asarray(stress, dtype)
+    material = (jnp.zeros((n,), jnp.int32) if material is None
+                else jnp.broadcast_to(jnp.asarray(material, jnp.int32), (n,)))
+    return Particles(x=x, v=v, mass=mass, volume=volume, stress=stress, material=material)
+
+
+class State(eqx.Module):
+    """Everything that changes from step to step."""
+
+    particles: Particles
+    time: Float[Array, ""]
+    step: Int[Array, ""]
+
+
+def init_state(p: Particles) -> State:
+    return State(particles=p, time=jnp.zeros((), p.x.dtype), step=jnp.zeros((), jnp.int32))
+
+
+def concatenate(*groups: Particles) -> Particles:
+    """Join particle groups (for example two bodies) into one set."""
+    return Particles(*(jnp.concatenate([getattr(g, f) for g in groups]) for f in
+                       ("x", "v", "mass", "volume", "stress", "material")))

@@ -1,0 +1,67 @@
+"""The control run: the patch alone, with no impactor, over the same grid and steps.
+
+A slab a cell or two thick settles elastically under its own weight by a fraction of a cell
+at coarse resolution; measuring the trench against the control removes that numerical
+settling from the excavation depth.  The control run is an explicit step of the pipeline:
+:func:`control_run` computes it (eagerly, cached by the configuration less its flight
+group, on which it does not depend) and ``simulate`` takes its result.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import numpy as np
+from jaxtyping import Array
+
+from ..impact import LANDED, Coupled, Properties, coupled_step, initial, model_for, n_steps
+from ..loops import Checkpoints, repeated
+from ..mpm import AbstractRule, Autodiff
+from ._surface import smooth_surface, surface
+
+
+class Control(NamedTuple):
+    """The control run's surfaces: hard and smooth top altitude per trench bin [m]."""
+
+    surface: Array
+    smooth_surface: Array
+
+
+def control_final(cfg, props: Properties | None = None, rule: AbstractRule = Autodiff(),
+                  checkpoints: Checkpoints = None) -> tuple[Coupled, int]:
+    """The control run's final state and the number of patch particles, traced (the
+    impactor's particles held as landed; with ``props``, the run of those properties)."""
+    start = initial(cfg.nominal(), cfg, props=props)
+    n_patch = start.n_patch
+    c = start.coupled
+    c = eqx.tree_at(lambda q: q.phase, c, c.phase.at[n_patch:].set(LANDED))
+    model = model_for(cfg, rule, props)
+    run = repeated(lambda c: coupled_step(model, c), n_steps(cfg), checkpoints, light_step=True)
+    return run(c), n_patch
+
+
+def control_surfaces(cfg, final: Coupled, n_patch: int) -> Control:
+    """The :class:`Control` of a control run's final state."""
+    return Control(surface=surface(cfg, final, n_patch)[0],
+                   smooth_surface=smooth_surface(cfg, final.state.particles.x, final.phase,
+                                                 n_patch))
+
+
+def control_run(cfg) -> Control:
+    """The control run of ``cfg`` (its own materials and layers), computed now and cached.
+
+    Configurations that differ in their flight group only share one control run.  Called
+    while a function is being traced, it still runs eagerly on concrete values (it
+    depends on the configuration only)."""
+    return _control_run(cfg.without_flight())
+
+
+@functools.lru_cache(maxsize=8)
+def _control_run(cfg) -> Control:
+    with jax.ensure_compile_time_eval():
+        final, n_patch = jax.jit(lambda: control_final(cfg))()
+        out = control_surfaces(cfg, final, n_patch)
+    return Control(*(np.asarray(a) for a in out))

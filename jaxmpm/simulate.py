@@ -1,0 +1,161 @@
+"""The grazing impact end to end as one pure function: approach -> MPM (with free flight off
+the grid) -> orbits.
+
+Regimes (Massina, Roth & Gray, section II):
+
+1. the approach (:mod:`jaxmpm.gravity`) hands the impactor to MPM at the exact time its
+   sphere enters the collision zone;
+2. MPM on a grid that covers the layered patch and extends well above the surface, with
+   gravity toward the planet centre on every node and a reflecting sphere (the rest of the
+   planet) under the patch.  Each step a particle is on the grid (MPM) or off it (free
+   flight by the symplectic kick-drift-kick step under the same gravity); one that comes
+   back is MPM's again; one that falls below the surface off the grid has landed
+   (:mod:`jaxmpm.impact`);
+3. after the MPM phase every free particle is propagated with diffrax (point mass + J2) to
+   the end time, then classified (escaped / re-impacted / captured) (:mod:`jaxmpm.outcome`).
+
+``simulate(params, cfg)`` is all of it: ``params`` holds the differentiable leaves (impact
+angle, speed, impactor mass, density, azimuth), ``cfg`` the static choices.  It compiles
+once per configuration, vmaps over params, and differentiates in the mode it is given.
+Its stages (:func:`initial`, :func:`mpm_phase`, :func:`outcome`) are what the resumable
+driver runs chunk by chunk.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+from jaxtyping import Array
+
+from .errors import require
+from .gravity import ImpactParams
+from .impact import (
+    Coupled,
+    GrazingConfig,
+    Properties,
+    Start,
+    budget,
+    coupled_step,
+    gravity_for,
+    initial,
+    model_for,
+    n_steps,
+)
+from .loops import Checkpoints, trajectory
+from .mpm import AbstractRule, FusedAdjoint, FusedForward
+from .outcome import (
+    Control,
+    Ejecta,
+    Trench,
+    control_final,
+    control_run,
+    control_surfaces,
+    ejecta,
+    trench,
+)
+
+
+class AbstractMode(eqx.Module):
+    """How :func:`simulate` is differentiated: the MPM step's rule, the diffrax adjoint of
+    the approach and the flights, and the MPM loop's checkpointing."""
+
+    rule: eqx.AbstractVar[AbstractRule]
+    checkpoints: eqx.AbstractVar[Checkpoints]
+
+    def adjoint(self):
+        """The diffrax adjoint of the approach and the flights (None: diffrax's default)."""
+        return None
+
+
+class ForwardMode(AbstractMode):
+    """Forward mode (``jax.jvp``, ``jacfwd``): the fused forward rule and diffrax's forward
+    mode; the cheapest for a few parameters, with memory constant in the number of steps."""
+
+    rule: AbstractRule = FusedForward()
+    checkpoints: Checkpoints = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        require(self.checkpoints is None, "ForwardMode checkpoints", self.checkpoints,
+                "None (forward mode needs no checkpointing)")
+
+    def adjoint(self):
+        import diffrax
+
+        return diffrax.ForwardMode()
+
+
+class ReverseMode(AbstractMode):
+    """Reverse mode (``jax.grad``): the hand-written adjoint of the MPM step and diffrax's
+    checkpointed adjoint; ``checkpoints`` bounds the MPM loop's memory (None, an int >= 1,
+    "sqrt" or "all": :mod:`jaxmpm.loops`)."""
+
+    checkpoints: Checkpoints = eqx.field(static=True, default=None)
+    rule: AbstractRule = FusedAdjoint()
+
+    def __check_init__(self):
+        c = self.checkpoints
+        require(c is None or c in ("sqrt", "all") or (isinstance(c, int) and c >= 1),
+                "checkpoints", c, "None, an int >= 1, 'sqrt' or 'all'")
+
+
+class Outcome(NamedTuple):
+    trench: Trench
+    ejecta: Ejecta
+    budget: dict  # per MPM step: time, mass on grid / free / landed, momentum
+    final: Coupled  # state at the end of the MPM phase (site frame)
+    entry_time: Array
+
+
+def mpm_phase(cfg: GrazingConfig, start: Start, mode: AbstractMode = ReverseMode(),
+              properties: Properties | None = None, steps: int | None = None):
+    """``steps`` (default all) coupled steps of the MPM phase from ``start``: the final
+    state and the budget per step."""
+    model = model_for(cfg, mode.rule, properties)
+    run = trajectory(lambda c: coupled_step(model, c), n_steps(cfg) if steps is None else steps,
+                     budget, checkpoints=mode.checkpoints, light_step=True)
+    return run(start.coupled if isinstance(start, Start) else start)
+
+
+def outcome(cfg: GrazingConfig, start: Start, final: Coupled, control: Control,
+            mode: AbstractMode = ReverseMode()) -> tuple[Trench, Ejecta]:
+    """The trench (against ``control``) and the ejecta's flights from the end of the MPM
+    phase."""
+    return (trench(cfg, final, start.n_patch, control),
+            ejecta(cfg, start, final, gravity_for(cfg), adjoint=mode.adjoint()))
+
+
+def simulate(params: ImpactParams, cfg: GrazingConfig, *, mode: AbstractMode = ReverseMode(),
+             properties: Properties | None = None, control: Control | None = None) -> Outcome:
+    """The whole grazing impact as one pure function of ``params`` (see the module doc).
+
+    ``mode``: :class:`ReverseMode` (default; ``jax.grad``) or :class:`ForwardMode`
+    (``jax.jvp``, ``jacfwd``), the same results either way.
+
+    ``control``: the control run the trench is measured against (:func:`control_run`).
+    When omitted, :func:`control_run` is called first, eagerly: it depends on the
+    configuration only and is cached.
+
+    ``properties`` (:class:`~jaxmpm.impact.Properties`, from
+    :func:`~jaxmpm.impact.properties`) makes the materials' constants and the layer
+    thicknesses inputs too, for fits of many parameters (reverse mode; forward mode works
+    but costs one tangent per parameter).  The control run then runs with them, inside this
+    function (about one more MPM phase of the patch), since the patch's own settling
+    depends on them; ``control`` must then be omitted.
+    """
+    if properties is not None and control is not None:
+        raise ValueError("control is invalid with properties: the control run of traced "
+                         "properties runs inside simulate")
+    start = initial(params, cfg, mode.adjoint(), properties)
+    final, hist = mpm_phase(cfg, start, mode, properties)
+    if properties is not None:
+        control = control_surfaces(cfg, *control_final(cfg, properties, mode.rule,
+                                                       mode.checkpoints))
+    elif control is None:
+        control = control_run(cfg)
+    tr, ej = outcome(cfg, start, final, control, mode)
+    return Outcome(trench=tr, ejecta=ej, budget=hist, final=final, entry_time=start.entry_time)
+
+
+__all__ = ["AbstractMode", "ForwardMode", "Outcome", "ReverseMode", "mpm_phase", "outcome",
+           "simulate"]
