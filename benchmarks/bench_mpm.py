@@ -1,6 +1,6 @@
 """Throughput and derivative cost of the 3D MUSL step, side by side with Taichi.
 
-The problem is the Taichi reference's (``shared/benchmarks/taichi_problem.py``): an elastic
+The problem is the Taichi reference's (``benchmarks/taichi/taichi_problem.py``): an elastic
 cube, 8 particles per cell, in a 64^3 grid, float32, gravity, 3 wall layers that zero the
 normal velocity component (``slip``, which is what the reference's ``bc_v`` does).
 
@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DEFAULT_REF = os.path.join(HERE, "..", "..", "shared", "benchmarks")
+DEFAULT_REF = os.path.join(HERE, "taichi")
 
 
 def load_problem(ref_dir):
@@ -170,7 +170,8 @@ def main():
     ap.add_argument("--taichi", action="store_true", help="run the Taichi reference too")
     ap.add_argument("--taichi-python", default=sys.executable,
                     help="python with taichi installed (for --taichi)")
-    ap.add_argument("--ref-dir", default=DEFAULT_REF, help="shared/benchmarks directory")
+    ap.add_argument("--ref-dir", default=DEFAULT_REF, help="directory of the Taichi reference (taichi_problem.py, taichi_musl_reference.py; "
+                    "default benchmarks/taichi)")
     ap.add_argument("--crosscheck", default="",
                     help="Taichi --dump file (npz): compare final positions after --steps")
     args = ap.parse_args()
