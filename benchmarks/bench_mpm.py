@@ -170,8 +170,9 @@ def main():
     ap.add_argument("--taichi", action="store_true", help="run the Taichi reference too")
     ap.add_argument("--taichi-python", default=sys.executable,
                     help="python with taichi installed (for --taichi)")
-    ap.add_argument("--ref-dir", default=DEFAULT_REF, help="directory of the Taichi reference (taichi_problem.py, taichi_musl_reference.py; "
-                    "default benchmarks/taichi)")
+    ap.add_argument("--ref-dir", default=DEFAULT_REF,
+                    help="directory of the Taichi reference (taichi_problem.py, "
+                    "taichi_musl_reference.py; default benchmarks/taichi)")
     ap.add_argument("--crosscheck", default="",
                     help="Taichi --dump file (npz): compare final positions after --steps")
     args = ap.parse_args()
