@@ -1,4 +1,4 @@
-"""The seed-scale grazing impact: wall time per regime and peak memory, and how the cost
+"""The paper-scale grazing impact: wall time per regime and peak memory, and how the cost
 grows with particle count.
 
     python benchmarks/bench_grazing.py --spacing 36e3 25e3 15e3
@@ -6,8 +6,8 @@ grows with particle count.
 Each spacing runs in its own process (so that peak memory is its own): zone entry (the
 approach), the MPM phase (default 600 s), the control run of the patch alone (for the
 trench), the trench, and the free flight of the ejecta to one Phobos month.  36 km gives
-about 12,000 particles (the seed's 10,000), 25 km about 34,000, 15 km about 117,000.
-Target: <= 5 minutes for the seed-scale run on 2 CPU cores.
+about 12,000 particles (Massina, Roth & Gray used about 10,000), 25 km about 34,000, 15 km
+about 117,000.  Target: <= 5 minutes for the paper-scale run on 2 CPU cores.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""Cost of derivatives and ensembles of ``simulate`` (issue 5's targets).
+"""Cost of derivatives and ensembles of ``simulate``, against the project's speed targets.
 
-    python benchmarks/bench_inference.py                 # seed scale (36 km, ~12,000 particles)
+    python benchmarks/bench_inference.py                 # paper scale (36 km, ~12,000 particles)
     python benchmarks/bench_inference.py --spacing 60e3  # a quicker, coarser run
 
 Measured, each after a warm-up call (compilation excluded), for the combined
@@ -22,7 +22,7 @@ Valles + Phobos/Deimos loss:
 * properties: the loss with the materials and layer thicknesses as inputs
   (``simulate(properties=...)``, which runs the control run inside) and its reverse-mode
   gradient over all of them ("sqrt"), against the loss with the configuration's own.
-* step: one coupled MPM step 300 steps into the seed-scale impact, per step over 20 steps
+* step: one coupled MPM step 300 steps into the paper-scale impact, per step over 20 steps
   (after compilation, the five timed in turn, best and median of 5 rounds): the primal;
   forward mode over 3 random state tangents with JAX's own rule and the fused one
   (``MPM(jvp="fused")``); value and gradient of a scalar of the state with JAX's own

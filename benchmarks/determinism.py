@@ -1,8 +1,8 @@
-"""Is a seed-scale run bit-identical when repeated?  (The device check's determinism part.)
+"""Is a paper-scale run bit-identical when repeated?  (The device check's determinism part.)
 
     python benchmarks/determinism.py [--steps 50] [--out FILE]
 
-Runs ``--steps`` coupled MPM steps of the seed-scale grazing impact (12,189 particles) twice
+Runs ``--steps`` coupled MPM steps of the paper-scale grazing impact (12,189 particles) twice
 in one process, each from the same state and with the same compiled program, and prints a
 JSON line with the largest difference of the particles' positions, velocities and stresses
 between the two and whether they are bit-identical.  On the CPU they are; on a GPU XLA's
