@@ -27,14 +27,14 @@ if SMALL:  # 600 patch particles, 40 s of MPM (what the test suite runs)
                            layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)),
                            mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3,
                            dtype="float64")
-else:  # the seed's scale: about 12,000 particles, 10 min of MPM, a Phobos month of orbits
+else:  # the paper's scale: about 12,000 particles, 10 min of MPM, a Phobos month of orbits
     cfg = gz.GrazingConfig()
 print("patch particles:", len(gz.patch(cfg).x), " MPM steps:", gz.n_steps(cfg))'''
 
 EXPLORE = [
     ("md", """# 01 · Explore a grazing impact
 
-One call of `jaxmpm.simulate` runs the three regimes of the seed paper: the impactor's
+One call of `jaxmpm.simulate` runs the three regimes of Massina, Roth & Gray (2009): the impactor's
 approach under two-body gravity (diffrax, exact zone-entry event), the impact on a layered
 topsoil / ice / soil patch (MPM, Drucker-Prager strength), and the free flight of the debris
 (point mass + J2) to the end time, with classification. Set `JAXMPM_NOTEBOOK_SMALL=1` for a
@@ -141,7 +141,7 @@ FIT = [
 A fit searches angle, speed and mass by gradient (forward mode through the whole
 simulation) with optax. In the small version the target is synthetic (a trench simulated from
 known parameters) so that the recovery can be judged; the full version fits the parametric
-Valles Marineris (`inference.valles_marineris()`, 4000 km) on the seed-scale patch."""),
+Valles Marineris (`inference.valles_marineris()`, 4000 km) on the paper-scale patch."""),
     ("code", SETUP),
     ("code", """import inference as inf
 truth = np.array([math.radians(10.0), 10e3, cfg.nominal_mass])
