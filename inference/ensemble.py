@@ -156,7 +156,8 @@ def _member(cfg: jaxmpm.GrazingConfig, density: float, azimuth: float):
     """``x -> summary(simulate(...))`` for one configuration (one function object per
     configuration, so that :func:`_compiled` finds it again)."""
     base = base_params(cfg, density, azimuth)
-    return lambda x: summary(jaxmpm.simulate(with_values(base, x), cfg))
+    control = jaxmpm.control_run(cfg)  # once, before the members are traced
+    return lambda x: summary(jaxmpm.simulate(with_values(base, x), cfg, control=control))
 
 
 def ensemble(xs, cfg: jaxmpm.GrazingConfig, base: jaxmpm.ImpactParams | None = None, *,

@@ -61,7 +61,8 @@ def run(args) -> None:
     mine = [k for k, d in enumerate(devices) if d.process_index == jax.process_index()]
     local = np.concatenate([xs[k * per:(k + 1) * per] for k in mine])
     batch = jax.make_array_from_process_local_data(sh, local, xs.shape)
-    f = jax.jit(jax.vmap(lambda x: inf.summary(jaxmpm.simulate(inf.with_values(base, x), cfg))),
+    control = jaxmpm.control_run(cfg)
+    f = jax.jit(jax.vmap(lambda x: inf.summary(jaxmpm.simulate(inf.with_values(base, x), cfg, control=control))),
                 out_shardings=sh)
     res = multihost_utils.process_allgather(f(batch), tiled=True)
     res = jax.tree.map(lambda a: np.asarray(a)[:n], res)

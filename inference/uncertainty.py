@@ -167,9 +167,11 @@ def _slice_member(cfg: jaxmpm.GrazingConfig, density: float, azimuth: float, wei
     """``x -> loss`` for one configuration and target (one function object for each, so
     that a second slice with the same batch shape does not compile again)."""
     base = base_params(cfg, density, azimuth)
+    control = jaxmpm.control_run(cfg)  # once, before the slice is traced
 
     def f(p):
-        r = outcome_residuals(jaxmpm.simulate(with_values(base, p), cfg), cfg, target.tree, weights)
+        r = outcome_residuals(jaxmpm.simulate(with_values(base, p), cfg, control=control), cfg,
+                              target.tree, weights)
         return jnp.sum(r * r)
 
     return f

@@ -26,6 +26,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 from jaxtyping import Array
 
 from .errors import require
@@ -132,9 +133,11 @@ def simulate(params: ImpactParams, cfg: GrazingConfig, *, mode: AbstractMode = R
     ``mode``: :class:`ReverseMode` (default; ``jax.grad``) or :class:`ForwardMode`
     (``jax.jvp``, ``jacfwd``), the same results either way.
 
-    ``control``: the control run the trench is measured against (:func:`control_run`).
-    When omitted, :func:`control_run` is called first, eagerly: it depends on the
-    configuration only and is cached.
+    ``control``: the control run the trench is measured against (:func:`control_run`,
+    computed once per configuration, outside ``jit``).  When omitted, it is
+    :func:`control_run`'s cached result if ``params`` are concrete, and otherwise (under
+    ``jit``, ``vmap`` or a derivative) run inside the traced program, about one more MPM
+    phase of the patch: pass it to avoid that.
 
     ``properties`` (:class:`~jaxmpm.impact.Properties`, from
     :func:`~jaxmpm.impact.properties`) makes the materials' constants and the layer
@@ -151,8 +154,11 @@ def simulate(params: ImpactParams, cfg: GrazingConfig, *, mode: AbstractMode = R
     if properties is not None:
         control = control_surfaces(cfg, *control_final(cfg, properties, mode.rule,
                                                        mode.checkpoints))
-    elif control is None:
+    elif control is None and not any(isinstance(a, jax.core.Tracer)
+                                     for a in jax.tree.leaves(params)):
         control = control_run(cfg)
+    elif control is None:
+        control = control_surfaces(cfg, *control_final(cfg, None, mode.rule, mode.checkpoints))
     tr, ej = outcome(cfg, start, final, control, mode)
     return Outcome(trench=tr, ejecta=ej, budget=hist, final=final, entry_time=start.entry_time)
 

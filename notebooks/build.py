@@ -19,7 +19,6 @@ import jax.numpy as jnp
 import numpy as np
 import matplotlib.pyplot as plt
 import jaxmpm
-import jaxmpm
 
 SMALL = os.environ.get("JAXMPM_NOTEBOOK_SMALL") == "1"
 if SMALL:  # 600 patch particles, 40 s of MPM (what the test suite runs)
@@ -27,21 +26,22 @@ if SMALL:  # 600 patch particles, 40 s of MPM (what the test suite runs)
                            layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)),
                            mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3,
                            dtype="float64")
-else:  # the seed's scale: about 12,000 particles, 10 min of MPM, a Phobos month of orbits
+else:  # the paper's scale: about 12,000 particles, 10 min of MPM, a Phobos month of orbits
     cfg = jaxmpm.GrazingConfig()
+control = jaxmpm.control_run(cfg)  # the impactor-free run the trench is measured against
 print("patch particles:", len(jaxmpm.impact.patch(cfg).x), " MPM steps:", jaxmpm.impact.n_steps(cfg))'''
 
 EXPLORE = [
     ("md", """# 01 · Explore a grazing impact
 
-One call of `jaxmpm.simulate` runs the three regimes of the seed paper: the impactor's
+One call of `jaxmpm.simulate` runs the three regimes of Massina, Roth & Gray (2009): the impactor's
 approach under two-body gravity (diffrax, exact zone-entry event), the impact on a layered
 topsoil / ice / soil patch (MPM, Drucker-Prager strength), and the free flight of the debris
 (point mass + J2) to the end time, with classification. Set `JAXMPM_NOTEBOOK_SMALL=1` for a
 one-minute version."""),
     ("code", SETUP),
     ("code", """params = jaxmpm.impact_params(math.radians(10.0), 10e3, cfg.nominal_mass)  # angle, speed, mass
-run = jax.jit(lambda p: jaxmpm.simulate(p, cfg))
+run = jax.jit(lambda p: jaxmpm.simulate(p, cfg, control=control))
 t0 = time.perf_counter()
 out = jax.block_until_ready(run(params))
 print(f"simulate: {time.perf_counter() - t0:.1f} s (with compilation)")
@@ -75,7 +75,7 @@ A vertical impact digs a round crater, a 10° impact an elongated one (Gault & W
     ("code", """angles = jnp.radians(jnp.asarray([10.0, 90.0]))
 batch = jax.tree.map(lambda *x: jnp.stack(x),
                      *[jaxmpm.impact_params(float(a), 10e3, cfg.nominal_mass) for a in angles])
-trs = jax.jit(jax.vmap(lambda p: jaxmpm.simulate(p, cfg).trench))(batch)
+trs = jax.jit(jax.vmap(lambda p: jaxmpm.simulate(p, cfg, control=control).trench))(batch)
 el = jax.vmap(jaxmpm.outcome.elongation)(trs.depth, trs.s_centres, trs.w_centres)
 for a, e in zip((10, 90), el):
     print(f"{a:3d} deg: elongation {float(e):.2f}")"""),
@@ -141,12 +141,12 @@ FIT = [
 A fit searches angle, speed and mass by gradient (forward mode through the whole
 simulation) with optax. In the small version the target is synthetic (a trench simulated from
 known parameters) so that the recovery can be judged; the full version fits the parametric
-Valles Marineris (`inference.valles_marineris()`, 4000 km) on the seed-scale patch."""),
+Valles Marineris (`inference.valles_marineris()`, 4000 km) on the paper-scale patch."""),
     ("code", SETUP),
     ("code", """import inference as inf
 truth = np.array([math.radians(10.0), 10e3, cfg.nominal_mass])
 if SMALL:
-    out = jax.jit(lambda x: jaxmpm.simulate(inf.with_values(cfg.nominal(), x), cfg))(truth)
+    out = jax.jit(lambda x: jaxmpm.simulate(inf.with_values(cfg.nominal(), x), cfg, control=control))(truth)
     target = inf.Target(trench=inf.from_profiles(inf.profiles(out.trench, cfg)), name="synthetic")
 else:
     target = inf.named("valles")
@@ -183,7 +183,7 @@ display(Image("slice.png"))"""),
     ("md", """## Phobos and Deimos
 The orbit loss compares captured debris, weighted by the smooth capture weight, with the
 nearest of Phobos and Deimos in (a_eq, e, i), plus the captured mass."""),
-    ("code", """out = jax.jit(lambda p: jaxmpm.simulate(p, cfg))(res.params)
+    ("code", """out = jax.jit(lambda p: jaxmpm.simulate(p, cfg, control=control))(res.params)
 orb = inf.Target(orbits=inf.phobos_deimos(), name="phobos-deimos")
 print("orbit loss at the fit:", float(inf.loss(out, cfg, orb)))
 print("soft captured mass:", float(out.ejecta.soft_captured_mass), "kg; target",

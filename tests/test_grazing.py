@@ -33,7 +33,7 @@ SMALL_SETS = ["length=600e3", "width=300e3", "spacing=30e3", "topsoil_thickness=
 
 @pytest.fixture(scope="module")
 def outcome():
-    return jax.jit(lambda p: jaxmpm.simulate(p, CFG))(CFG.nominal())
+    return jax.jit(lambda p, c=jaxmpm.control_run(CFG): jaxmpm.simulate(p, CFG, control=c))(CFG.nominal())
 
 
 def test_mass_budget_closes_every_step(outcome):
@@ -89,7 +89,7 @@ def test_handoffs_conserve_mass_and_momentum():
 
 
 def test_same_config_same_result(outcome):
-    again = jax.jit(lambda p: jaxmpm.simulate(p, CFG))(CFG.nominal())
+    again = jax.jit(lambda p, c=jaxmpm.control_run(CFG): jaxmpm.simulate(p, CFG, control=c))(CFG.nominal())
     for a, b in zip(jax.tree.leaves(outcome), jax.tree.leaves(again)):
         assert np.array_equal(np.asarray(a), np.asarray(b))
 
@@ -115,9 +115,9 @@ def test_a_second_simulate_in_the_process_reuses_the_diffrax_traces(monkeypatch)
     calls = []
     solve = diffrax.diffeqsolve
     monkeypatch.setattr(diffrax, "diffeqsolve", lambda *a, **k: calls.append(1) or solve(*a, **k))
-    jax.jit(lambda p: jaxmpm.simulate(p, CFG).trench.depth).trace(CFG.nominal())
+    jax.jit(lambda p, c=jaxmpm.control_run(CFG): jaxmpm.simulate(p, CFG, control=c).trench.depth).trace(CFG.nominal())
     first = len(calls)  # 0 if an earlier test traced the same solves
-    jax.jit(lambda p: jaxmpm.simulate(p, CFG).ejecta.captured_mass).trace(CFG.nominal())
+    jax.jit(lambda p, c=jaxmpm.control_run(CFG): jaxmpm.simulate(p, CFG, control=c).ejecta.captured_mass).trace(CFG.nominal())
     assert len(calls) == first
     # and they are the solves simulate uses: a different tolerance traces the flights anew
     jax.jit(lambda p: jaxmpm.simulate(p, CFG.replace(rtol=3e-9)).ejecta.t).trace(
@@ -147,7 +147,7 @@ def test_obliquity_trend():
     angles = np.radians([10.0, 90.0])
     base = CFG.nominal()
     ps = jax.vmap(lambda a: eqx.tree_at(lambda q: q.angle, base, a))(jnp.asarray(angles))
-    tr = jax.jit(jax.vmap(lambda p: jaxmpm.simulate(p, CFG).trench))(ps)
+    tr = jax.jit(jax.vmap(lambda p, c=jaxmpm.control_run(CFG): jaxmpm.simulate(p, CFG, control=c).trench))(ps)
     el = np.asarray(jax.vmap(jaxmpm.outcome.elongation)(tr.depth, tr.s_centres, tr.w_centres))
     assert abs(el[1] - 1.0) < 0.2, el
     assert el[0] > 1.6 and el[0] > 1.5 * el[1], el
@@ -275,8 +275,11 @@ def test_vmap_equals_loop():
     base = cfg.nominal()
     speeds = jnp.asarray([9e3, 11e3])
 
+    control = jaxmpm.control_run(cfg)
+
     def one(v):
-        return jaxmpm.simulate(eqx.tree_at(lambda q: q.speed, base, v), cfg).trench.soft_volume
+        return jaxmpm.simulate(eqx.tree_at(lambda q: q.speed, base, v), cfg,
+                               control=control).trench.soft_volume
 
     batched = jax.jit(jax.vmap(one))(speeds)
     single = [float(jax.jit(one)(v)) for v in speeds]
@@ -289,9 +292,12 @@ def test_jvp_and_grad_of_soft_measures_match_finite_differences():
     cfg = CFG.replace(mpm_duration=15.0)
     base = cfg.nominal()
 
+    control = jaxmpm.control_run(cfg)
+
     def f(x, forward_mode=False):
         p = eqx.tree_at(lambda q: (q.angle, q.speed, q.mass), base, (x[0], x[1], x[2]))
-        out = jaxmpm.simulate(p, cfg, mode=jaxmpm.ForwardMode() if forward_mode else jaxmpm.ReverseMode())
+        out = jaxmpm.simulate(p, cfg, mode=jaxmpm.ForwardMode() if forward_mode else
+                              jaxmpm.ReverseMode(), control=control)
         return out.trench.soft_volume / 1e12
 
     x0 = jnp.asarray([float(base.angle), float(base.speed), float(base.mass)])

@@ -29,8 +29,8 @@ TRUTH = np.array([math.radians(10.0), 10e3, CFG.nominal_mass])
 SHORT = CFG.replace(mpm_duration=15.0)  # gradient checks
 
 
-def simulate(x, cfg=CFG):
-    return jaxmpm.simulate(inf.with_values(cfg.nominal(), x), cfg)
+def simulate(x, cfg=CFG, control=None):
+    return jaxmpm.simulate(inf.with_values(cfg.nominal(), x), cfg, control=control)
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,8 @@ def truth_outcome():
 @pytest.fixture(scope="module")
 def short_target():
     """The trench of ``SHORT`` at ``TRUTH`` as a target (the gradient checks' reduced run)."""
-    out = jax.jit(lambda x: simulate(x, SHORT))(TRUTH)
+    control = jaxmpm.control_run(SHORT)
+    out = jax.jit(lambda x: simulate(x, SHORT, control))(TRUTH)
     return inf.Target(trench=inf.from_profiles(inf.profiles(out.trench, SHORT)))
 
 

@@ -53,15 +53,16 @@ def control_surfaces(cfg, final: Coupled, n_patch: int) -> Control:
 def control_run(cfg) -> Control:
     """The control run of ``cfg`` (its own materials and layers), computed now and cached.
 
-    Configurations that differ in their flight group only share one control run.  Called
-    while a function is being traced, it still runs eagerly on concrete values (it
-    depends on the configuration only)."""
+    Configurations that differ in their flight group only share one control run.  Call it
+    outside ``jit`` (its result is concrete: pass it to ``simulate(control=...)`` of a jitted
+    or vmapped function)."""
+    if not jax.core.trace_state_clean():
+        raise ValueError("control_run is invalid under jit, vmap or a derivative: call it "
+                         "outside and pass its result to simulate(control=...)")
     return _control_run(cfg.without_flight())
 
 
 @functools.lru_cache(maxsize=8)
 def _control_run(cfg) -> Control:
-    with jax.ensure_compile_time_eval():
-        final, n_patch = jax.jit(lambda: control_final(cfg))()
-        out = control_surfaces(cfg, final, n_patch)
+    out = jax.jit(lambda: control_surfaces(cfg, *control_final(cfg)))()
     return Control(*(np.asarray(a) for a in out))
