@@ -91,8 +91,12 @@ class ReverseMode(AbstractMode):
     checkpointed adjoint; ``checkpoints`` bounds the MPM loop's memory (None, an int >= 1,
     "sqrt" or "all": :mod:`jaxmpm.loops`)."""
 
-    checkpoints: Checkpoints = eqx.field(static=True, default=None)
-    rule: AbstractRule = FusedAdjoint()
+    checkpoints: Checkpoints = eqx.field(static=True)
+    rule: AbstractRule
+
+    def __init__(self, checkpoints: Checkpoints = None, rule: AbstractRule = FusedAdjoint()):
+        self.checkpoints = checkpoints
+        self.rule = rule
 
     def __check_init__(self):
         c = self.checkpoints

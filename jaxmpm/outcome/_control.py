@@ -56,10 +56,11 @@ def control_run(cfg) -> Control:
     Configurations that differ in their flight group only share one control run.  Call it
     outside ``jit`` (its result is concrete: pass it to ``simulate(control=...)`` of a jitted
     or vmapped function)."""
-    if not jax.core.trace_state_clean():
+    try:
+        return _control_run(cfg.without_flight())
+    except jax.errors.TracerArrayConversionError:
         raise ValueError("control_run is invalid under jit, vmap or a derivative: call it "
-                         "outside and pass its result to simulate(control=...)")
-    return _control_run(cfg.without_flight())
+                         "outside and pass its result to simulate(control=...)") from None
 
 
 @functools.lru_cache(maxsize=8)
