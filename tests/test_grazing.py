@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import jaxmpm
-import jaxmpm
+import jaxmpm.outcome._ejecta
 from jaxmpm.gravity.capture import CAPTURED
 from jaxmpm.cli import main
 from jaxmpm.constants import SI
@@ -248,7 +248,7 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
                    final.phase.at[idx].set(jaxmpm.impact.FREE))
     runs = []
     for chunk in (5, n):
-        monkeypatch.setattr(gz, "flight_chunk", lambda chunk=chunk: chunk)
+        monkeypatch.setattr(jaxmpm.outcome._ejecta, "flight_chunk", lambda chunk=chunk: chunk)
         runs.append(jax.jit(lambda c: jaxmpm.outcome.ejecta(cfg, start, c, jaxmpm.impact.gravity_for(cfg)))(c))
     a, b = runs
     assert np.sum(np.asarray(a.fate) >= 0) == 12
@@ -258,7 +258,7 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
                                       err_msg=name)
     # an ensemble: a member with 2 free particles (one chunk) vmapped with the one above
     # (three chunks): the chunks solved for the other member leave its particles as they are
-    monkeypatch.setattr(gz, "flight_chunk", lambda: 5)
+    monkeypatch.setattr(jaxmpm.outcome._ejecta, "flight_chunk", lambda: 5)
     few = jaxmpm.impact.Coupled(c.state, final.phase.at[idx[:2]].set(jaxmpm.impact.FREE))
     alone = jax.jit(lambda c: jaxmpm.outcome.ejecta(cfg, start, c, jaxmpm.impact.gravity_for(cfg)))(few)
     assert np.sum(np.asarray(alone.fate) >= 0) == 2
