@@ -86,7 +86,7 @@ def test_trench_loss_gradients_are_finite_everywhere(truth_outcome):
         r = inf.trench_residuals(p, tgt)
         return jnp.sum(r * r)
 
-    from inference.losses import threshold
+    from jaxmpm.outcome import trench_threshold as threshold
 
     thr = threshold(CFG)
     raised = jnp.full_like(tr.smooth_depth, -0.5 * thr).at[:, 0].set(0.2 * thr)
