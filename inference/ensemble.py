@@ -32,15 +32,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
-from jaxmpm.gravity.capture import CAPTURED
 
 import jaxmpm
 from jaxmpm.errors import ConfigError
-from jaxmpm.io import check_writable
+from jaxmpm.gravity.capture import CAPTURED
+from jaxmpm.io import FileWriter, check_writable
 
 from .fit import as_vector, with_values
-
-SCHEMA = 1
 
 
 def isotropic_angles(key, n: int, dtype=jnp.float64):
@@ -185,14 +183,16 @@ def ensemble(xs, cfg: jaxmpm.GrazingConfig, base: jaxmpm.ImpactParams | None = N
 
 
 def write(path, xs, res: Summary, cfg):
-    with h5py.File(path, "w") as f:
-        f.attrs.update(schema_version=SCHEMA, kind="ensemble")
-        f.attrs["config"] = json.dumps(dataclasses.asdict(cfg), default=repr)
-        d = f.create_dataset("params", data=xs)
+    w = FileWriter(path, "ensemble", "out", config=json.dumps(dataclasses.asdict(cfg),
+                                                               default=repr))
+    try:
+        d = w.f.create_dataset("params", data=xs)
         d.attrs["columns"] = ["angle", "speed", "mass"]
         d.attrs["units"] = "rad, m/s, kg"
         for name, value in res._asdict().items():
-            f.create_dataset(f"summary/{name}", data=np.asarray(value)).attrs["units"] = UNITS[name]
+            w._data(w.f, f"summary/{name}", np.asarray(value), UNITS[name])
+    finally:
+        w.close()
 
 
 def read(path) -> tuple[np.ndarray, Summary]:

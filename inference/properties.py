@@ -21,14 +21,16 @@ import jaxmpm
 from jaxmpm.errors import ConfigError
 from jaxmpm.io import check_writable
 
+from ._optimise import (
+    FitWriter,
+    closed_unless_finished,
+    compiled,
+    iterate,
+    optimizer_for,
+    progress_bar,
+    require_finite,
+)
 from .fit import (
-    _closed_unless_finished,
-    _compiled,
-    _iterate,
-    _optimizer,
-    _progress,
-    _require_finite,
-    _Writer,
     check_target,
 )
 from .losses import Weights, loss
@@ -147,22 +149,22 @@ def fit_properties(target: Target, cfg: jaxmpm.GrazingConfig, params: jaxmpm.Imp
         q = with_entries(start, idx, jnp.asarray(v0) * jnp.exp(u))
         return loss(jaxmpm.simulate(params, cfg, mode=mode, properties=q), cfg, target, weights)
 
-    opt = _optimizer("adam", learning_rate, clip, steps)
-    vg, update = _compiled(value, opt, "adam")
-    writer = _Writer(out, target, cfg, {"optimizer": "adam", "mode": "reverse",
+    opt = optimizer_for("adam", learning_rate, clip, steps)
+    vg, update = compiled(value, opt, "adam")
+    writer = FitWriter(out, target, cfg, {"optimizer": "adam", "mode": "reverse",
                                         "learning_rate": learning_rate, "clip": clip,
                                         "steps": steps, "free": list(names)}, names, units,
                      kind="fit-properties") if out else None
-    with _closed_unless_finished(writer):
+    with closed_unless_finished(writer):
         if writer:
             writer.start(0)
         # d loss / d v = (d loss / d u) / v
-        rows, best = _iterate(vg, update, opt, np.zeros(len(idx)), steps, tol,
+        rows, best = iterate(vg, update, opt, np.zeros(len(idx)), steps, tol,
                               lambda u: v0 * np.exp(np.asarray(u)),
                               lambda u, g: np.asarray(g) / (v0 * np.exp(np.asarray(u))), writer,
-                              _progress(progress, steps, "fit properties"),
+                              progress_bar(progress, steps, "fit properties"),
                               lambda value, x: {"loss": f"{value:.4g}"}, "fit_properties")
-        _require_finite(best[1], "")
+        require_finite(best[1], "")
     props = with_entries(start, idx, jnp.asarray(best[1]))
     if writer:
         writer.close(best[1], best[0])

@@ -1,6 +1,6 @@
 """What a fit aims at: a trench (Valles Marineris, or one simulated) and moons' orbits.
 
-Valles Marineris (docs/REFERENCE.md, "Valles Marineris"): no offline MOLA topography ships
+Valles Marineris (docs/reference.md, "Valles Marineris"): no offline MOLA topography ships
 in a wheel, so the target is parametric, built from the published dimensions and shipped
 in ``inference/data/valles_marineris.json``: about 4000 km long from Noctis Labyrinthus
 (west) to the chaos (east); single troughs 100-200 km wide at the ends, the combined
@@ -10,7 +10,7 @@ fractions of the length, west to east (the default track, azimuth 105 deg, runs 
 east): 100 km wide and 2 km deep at the ends (within the published 100-200 km of the single
 troughs), falling linearly to zero just beyond them (:meth:`TrenchTarget.at`).
 
-Phobos and Deimos: present-day (a, e, i) and masses from jaxmpm.constants (REFERENCE.md).
+Phobos and Deimos: present-day (a, e, i) and masses from jaxmpm.constants (docs/reference.md).
 Fresh debris has e of 0.6-0.9; ``OrbitTarget`` can be matched in the equivalent circular
 radius ``a_eq = h^2 / GM`` (what the orbit damps to) or in raw ``a``.
 """

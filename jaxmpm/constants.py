@@ -58,7 +58,7 @@ DEIMOS_GM = 9.62e-5 * u.km**3 / u.s**2
 DEIMOS_MASS = 1.441e15 * u.kg
 DEIMOS_RADIUS = 6.2 * u.km  # mean
 
-#: One "Phoebian month" of the seed: Phobos's sidereal period.
+#: One "Phoebian month" of Massina, Roth & Gray: Phobos's sidereal period.
 PHOBOS_MONTH = PHOBOS_PERIOD
 
 MOONS = {

@@ -1,4 +1,4 @@
-"""Session-wide test configuration.
+"""Test configuration for the whole run.
 
 * float64 is enabled and JAX's dtype promotion is ``strict``, so that any implicit mixing of
   dtypes (float32 with float64, int32 with int64) in the library raises instead of silently

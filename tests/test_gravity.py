@@ -111,7 +111,7 @@ def test_kdk_uses_the_same_force_model_with_j2():
 
 
 def test_point_mass_gravity_jvp_is_finite_in_float32_at_planetary_scale():
-    """The MPM body force's tangent in float32 (forward-mode fits at seed scale): written
+    """The MPM body force's tangent in float32 (forward-mode fits at paper scale): written
     as r / |r|^3 its JVP squared |r|^3 ~ 1e20 and overflowed to NaN for free particles."""
     from jaxmpm.mpm import PointMassGravity
 

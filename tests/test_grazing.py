@@ -199,7 +199,7 @@ def test_soft_captured_mass_through_the_flight_stage_matches_finite_differences(
 
 
 def test_surface_launches_under_the_central_force_are_never_captured(outcome):
-    """REFERENCE.md: under a central force any orbit through radius r has periapsis <= r,
+    """docs/reference.md: under a central force any orbit through radius r has periapsis <= r,
     so debris launched from the surface cannot be captured.  simulate's flight stage with
     J2 off (a central force), 60 particles made free *at the surface* with random upward
     velocities of 1-5 km/s: none is classified captured (each re-impacts or escapes), while

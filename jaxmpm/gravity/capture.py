@@ -1,6 +1,6 @@
 """Which debris became a moon: classification, a smooth capture weight, fragments.
 
-Stable capture (docs/REFERENCE.md) means all of: bound (specific energy < 0); periapsis above the
+Stable capture (docs/reference.md) means all of: bound (specific energy < 0); periapsis above the
 surface plus a margin; apoapsis inside 0.49 Hill radii (Domingos et al. 2006); holding
 through the propagation (the particle neither re-impacted nor escaped on the way).
 """

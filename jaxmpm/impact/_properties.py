@@ -34,7 +34,7 @@ class Properties(eqx.Module):
             move, thin or thicken with it, and so do their masses and lithostatic stress;
             the reflecting sphere moves with the patch's bottom.  For large changes set
             ``cfg.layers`` near the values instead, so that rows stay about a spacing thick
-            (at seed scale each layer is one row); the trench threshold and the smoothing
+            (at paper scale each layer is one row); the trench threshold and the smoothing
             temperature also follow ``cfg.layers``.
 
     Values are checked (with the parameter and its valid range) wherever they are concrete

@@ -202,7 +202,7 @@ def elements_figure(f, path):
 
 def grazing_configuration_figure(f, path, k: int = 4):
     """The configuration at ``k`` times, side view (along-track vs altitude) and top view,
-    coloured by material, like the seed's Figs. 3-5."""
+    coloured by material, like Massina, Roth & Gray's Figs. 3-5."""
     s = f["snapshots"]
     times = s["time"][:]
     frames = _frames(len(times), k)
@@ -281,7 +281,7 @@ def ejecta_budget_figure(f, path):
     ax.set_ylim(0.0, 3.0 * max([lin] + [float(np.max(c)) for c in curves.values()]))
     ax.set_xlabel("time from first contact [s]")
     ax.set_ylabel("mass [kg]")
-    ax.set_title("MPM phase: mass leaving the grid (the seed's regimes i, ii)")
+    ax.set_title("MPM phase: mass leaving the grid (regimes i and ii of Massina, Roth & Gray)")
     ax.legend(fontsize=8)
     fate, tt = e["fate"][:], e["t"][:]
     t0 = t[-1]

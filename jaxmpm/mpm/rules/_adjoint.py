@@ -76,7 +76,7 @@ _fused.defvjp(_fused_fwd, _fused_bwd)
 def _dot(a, b):
     """``sum_c a[..., c] b[..., c]`` for a short last axis, written out rather than reduced
     (with the materialised stencil in :func:`_adjoint`: value and gradient through a
-    seed-scale step 17.9 -> 15.7 ms, the two measured together)."""
+    paper-scale step 17.9 -> 15.7 ms, the two measured together)."""
     return functools.reduce(jnp.add, [a[..., c] * b[..., c] for c in range(a.shape[-1])])
 
 
