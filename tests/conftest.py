@@ -9,6 +9,7 @@
 """
 
 import jax
+import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
@@ -21,3 +22,13 @@ from hypothesis import settings  # noqa: E402
 
 settings.register_profile("jaxmpm", deadline=None, max_examples=50)
 settings.load_profile("jaxmpm")
+
+
+@pytest.fixture(scope="session")
+def impact():
+    """The reduced grazing impact 40 steps in, its model and an active mask
+    (``helpers.into_impact``): the state the fused forward and adjoint rules are checked on,
+    built once per test process."""
+    from helpers import into_impact
+
+    return into_impact()

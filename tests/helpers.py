@@ -1,4 +1,9 @@
-"""Shared test helpers: pytree comparison and random particle sets."""
+"""Shared test helpers: pytree comparison, random particle sets, the reduced grazing
+configuration the grazing, inference and derivative tests run, and the MPM step as a function
+of the particle fields (the fused forward and adjoint rules' checks).
+
+Plain functions and constants; the fixtures built from them are in conftest.py.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxmpm
+from jaxmpm import grazing as gz
+from jaxmpm import mpm as M
+from jaxmpm.loop import repeated
 
 
 def _leaf_problem(x, y, rtol, atol):
@@ -105,3 +113,71 @@ def datasets_without_units(path) -> list[str]:
                      if isinstance(obj, h5py.Dataset) and obj.dtype.kind in "biuf"
                      and "units" not in obj.attrs else None)
     return missing
+
+
+# ------------------------------------------------------------- the reduced grazing impact
+#: The reduced grazing configuration (600 patch particles, 33 impactor particles, float64):
+#: as keyword arguments, as the configuration, and as the command line's ``--set`` items.
+SMALL = dict(length=600e3, width=300e3, spacing=30e3,
+             layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)), impactor_particles=33,
+             mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3, dtype="float64")
+CFG = gz.GrazingConfig(**SMALL)
+SMALL_SETS = ["length=600e3", "width=300e3", "spacing=30e3", "topsoil_thickness=10e3",
+              "ice_thickness=10e3", "soil_thickness=20e3", "impactor_particles=33",
+              "mpm_duration=40", "t_end=3000", "height=400e3", "zone_radius=60e3",
+              "dtype=float64", "frames=3"]
+
+
+# ------------------------------------------- the MPM step as a function of particle fields
+#: The differentiable particle fields, in the order the functions below take and return them.
+FIELDS = ("x", "v", "mass", "volume", "stress")
+
+
+def into_impact():
+    """The reduced impact 40 steps in (contact and yield), its model, and an active mask
+    with every 7th particle inactive (as if off the grid), so that the mask is exercised."""
+    start = gz.initial(CFG.nominal(), CFG)
+    model = gz.model_for(CFG)
+    c = jax.jit(repeated(lambda c: gz.coupled_step(model, c), 40))(start.coupled)
+    p = c.state.particles
+    on = model.grid.contains(p.x) & (c.phase != gz.LANDED) & (jnp.arange(p.x.shape[0]) % 7 > 0)
+    assert gz.n_steps(CFG) > 40
+    return model, c.state, on
+
+
+def fields_step(model, state, active, n=1):
+    """``f(leaves)``: the :data:`FIELDS` of ``state``'s particles replaced by ``leaves``,
+    ``n`` steps of ``model`` (``active``: the mask or None), the same fields after them."""
+    def f(leaves):
+        p = state.particles
+        parts = p.__class__(**dict(zip(FIELDS, leaves)), material=p.material)
+        st = repeated(lambda s: M.step(model, s, active=active), n)(
+            state.__class__(parts, state.time, state.step))
+        return tuple(getattr(st.particles, k) for k in FIELDS)
+    return f
+
+
+def field_primals(state):
+    """The :data:`FIELDS` of ``state``'s particles."""
+    return tuple(getattr(state.particles, f) for f in FIELDS)
+
+
+def active_only(state, on):
+    """The active particles alone (indices, state): every particle active and none
+    leaving the grid, for the step without a mask."""
+    idx = np.flatnonzero(np.asarray(on))
+    sub = jax.tree.map(lambda a: a[idx] if np.ndim(a) and a.shape[0] == on.shape[0] else a,
+                       state)
+    return idx, sub
+
+
+def assert_fields_close(a, b, rtol=1e-10):
+    """Each of the :data:`FIELDS` of ``a`` within ``rtol`` of ``b``'s, relative to the largest
+    entry of ``b``'s field."""
+    assert len(a) == len(b) == len(FIELDS), (len(a), len(b))
+    for name, x, y in zip(FIELDS, a, b):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.shape == y.shape, f"{name}: shape {x.shape} != {y.shape}"
+        scale = max(np.max(np.abs(y)), 1e-300)
+        err = np.max(np.abs(x - y)) / scale
+        assert err < rtol, f"{name}: relative error {err:.2e}"

@@ -17,15 +17,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_forward import FIELDS, _active_only, _close, _fn, _primals, into_impact
+from helpers import FIELDS, active_only, assert_fields_close, field_primals, fields_step
 
 from jaxmpm import mpm as M
 from jaxmpm.grid import hessian_pairs
 
 
 @pytest.fixture(scope="module")
-def case():
-    model, state, on = into_impact()
+def case(impact):
+    model, state, on = impact
     p = state.particles
     fused = dataclasses.replace(model, vjp="fused")
     rng = np.random.default_rng(1)
@@ -35,26 +35,26 @@ def case():
 
 
 def _loss(model, state, active, weights, n):
-    f = _fn(model, state, active, n)
+    f = fields_step(model, state, active, n)
     return lambda leaves: sum(jnp.sum(w * a) for w, a in zip(weights, f(leaves)))
 
 
 @pytest.mark.parametrize("steps", [1, 5])
 def test_fused_vjp_equals_autodiff(case, steps):
     model, fused, state, on, w = case
-    x0 = _primals(state)
+    x0 = field_primals(state)
     va, ga = jax.jit(jax.value_and_grad(_loss(model, state, on, w, steps)))(x0)
     vf, gf = jax.jit(jax.value_and_grad(_loss(fused, state, on, w, steps)))(x0)
     np.testing.assert_allclose(float(vf), float(va), rtol=1e-12)
-    _close(gf, ga)
+    assert_fields_close(gf, ga)
 
 
 def test_fused_vjp_without_active_mask(case):
     model, fused, state, on, w = case
-    idx, sub = _active_only(state, on)
+    idx, sub = active_only(state, on)
     ws = tuple(a[idx] for a in w)
-    x0 = _primals(sub)
-    _close(jax.jit(jax.grad(_loss(fused, sub, None, ws, 1)))(x0),
+    x0 = field_primals(sub)
+    assert_fields_close(jax.jit(jax.grad(_loss(fused, sub, None, ws, 1)))(x0),
            jax.jit(jax.grad(_loss(model, sub, None, ws, 1)))(x0))
 
 
@@ -62,7 +62,7 @@ def test_fused_vjp_gives_model_parameter_gradients(case):
     """Reverse mode is what many-parameter fits use: material constants, the strength
     table, gravity and the sphere get their cotangents from the same rule."""
     model, fused, state, on, w = case
-    x0 = _primals(state)
+    x0 = field_primals(state)
     arrays, static = eqx.partition(model, eqx.is_inexact_array)
 
     def loss(ar, rule):
@@ -86,7 +86,7 @@ def test_fused_vjp_gives_model_parameter_gradients(case):
 def test_vmapped_fused_vjp_equals_a_loop(case):
     """An ensemble of gradients: the custom_vjp batches."""
     model, fused, state, on, w = case
-    x0 = _primals(state)
+    x0 = field_primals(state)
     shifts = jnp.asarray([1.0, -2.0])
 
     def one(m, shift):
@@ -96,7 +96,7 @@ def test_vmapped_fused_vjp_equals_a_loop(case):
     batched = jax.jit(jax.vmap(lambda s: one(fused, s)))(shifts)
     loop = jax.jit(lambda sh: one(model, sh))
     for i, sh in enumerate(shifts):
-        _close(tuple(a[i] for a in batched), loop(sh))
+        assert_fields_close(tuple(a[i] for a in batched), loop(sh))
 
 
 def test_fused_vjp_primal_is_the_step(case):
@@ -113,13 +113,13 @@ def test_the_check_can_fail(case, monkeypatch):
     import jaxmpm.adjoint as A
 
     model, fused, state, on, w = case
-    x0 = _primals(state)
+    x0 = field_primals(state)
     monkeypatch.setattr(A, "stencil_hessian_pairs", lambda g, x: jnp.zeros(
         x.shape[:1] + (2 ** g.dim, len(hessian_pairs(g.dim))), x.dtype))
     ga = jax.jit(jax.grad(_loss(model, state, on, w, 1)))(x0)
     gf = jax.jit(jax.grad(_loss(fused, state, on, w, 1)))(x0)
     with pytest.raises(AssertionError, match="relative error"):
-        _close(gf, ga)
+        assert_fields_close(gf, ga)
 
 
 def test_fused_vjp_is_musl_and_reverse_only(case):
@@ -130,6 +130,6 @@ def test_fused_vjp_is_musl_and_reverse_only(case):
         dataclasses.replace(model, vjp="backward")
     with pytest.raises(ValueError, match="not both 'fused'"):
         dataclasses.replace(model, vjp="fused", jvp="fused")
-    x0 = _primals(state)
+    x0 = field_primals(state)
     with pytest.raises(TypeError, match="custom_vjp"):
-        jax.jvp(_fn(fused, state, on), (x0,), (x0,))
+        jax.jvp(fields_step(fused, state, on), (x0,), (x0,))

@@ -15,30 +15,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_grazing import CFG
+from helpers import CFG, FIELDS, active_only, assert_fields_close, field_primals, fields_step
 
 from jaxmpm import grazing as gz
 from jaxmpm import mpm as M
 from jaxmpm.loop import repeated
 
-FIELDS = ("x", "v", "mass", "volume", "stress")
-
-
-def into_impact():
-    """The reduced impact 40 steps in (contact and yield), its model, and an active mask
-    with every 7th particle inactive (as if off the grid), so that the mask is exercised."""
-    start = gz.initial(CFG.nominal(), CFG)
-    model = gz.model_for(CFG)
-    c = jax.jit(repeated(lambda c: gz.coupled_step(model, c), 40))(start.coupled)
-    p = c.state.particles
-    on = model.grid.contains(p.x) & (c.phase != gz.LANDED) & (jnp.arange(p.x.shape[0]) % 7 > 0)
-    assert gz.n_steps(CFG) > 40
-    return model, c.state, on
-
 
 @pytest.fixture(scope="module")
-def case():
-    model, state, on = into_impact()
+def case(impact):
+    model, state, on = impact
     p = state.particles
     fused = dataclasses.replace(model, jvp="fused")
     rng = np.random.default_rng(0)
@@ -48,83 +34,53 @@ def case():
     return model, fused, state, on, tangents
 
 
-def _fn(model, state, active, n=1):
-    def f(leaves):
-        p = state.particles
-        parts = p.__class__(**dict(zip(FIELDS, leaves)), material=p.material)
-        st = repeated(lambda s: M.step(model, s, active=active), n)(
-            state.__class__(parts, state.time, state.step))
-        return tuple(getattr(st.particles, k) for k in FIELDS)
-    return f
-
-
-def _primals(state):
-    return tuple(getattr(state.particles, f) for f in FIELDS)
-
-
-def _active_only(state, on):
-    """The active particles alone (indices, state): every particle active and none
-    leaving the grid, for the step without a mask."""
-    idx = np.flatnonzero(np.asarray(on))
-    sub = jax.tree.map(lambda a: a[idx] if np.ndim(a) and a.shape[0] == on.shape[0] else a,
-                       state)
-    return idx, sub
-
-
-def _close(a, b, rtol=1e-10):
-    for name, x, y in zip(FIELDS, a, b):
-        x, y = np.asarray(x), np.asarray(y)
-        scale = max(np.max(np.abs(y)), 1e-300)
-        err = np.max(np.abs(x - y)) / scale
-        assert err < rtol, f"{name}: relative error {err:.2e}"
-
-
 @pytest.mark.parametrize("steps", [1, 5])
 def test_fused_jvp_equals_autodiff(case, steps):
     model, fused, state, on, tangents = case
-    x0 = _primals(state)
-    pa, ta = jax.jit(lambda t: jax.jvp(_fn(model, state, on, steps), (x0,), (t,)))(tangents[0])
-    pf, tf = jax.jit(lambda t: jax.jvp(_fn(fused, state, on, steps), (x0,), (t,)))(tangents[0])
-    _close(pf, pa, 1e-12)  # the primal
-    _close(tf, ta)
+    x0 = field_primals(state)
+    fa, ff = fields_step(model, state, on, steps), fields_step(fused, state, on, steps)
+    pa, ta = jax.jit(lambda t: jax.jvp(fa, (x0,), (t,)))(tangents[0])
+    pf, tf = jax.jit(lambda t: jax.jvp(ff, (x0,), (t,)))(tangents[0])
+    assert_fields_close(pf, pa, 1e-12)  # the primal
+    assert_fields_close(tf, ta)
 
 
 def test_fused_jvp_without_active_mask(case):
     model, fused, state, on, tangents = case
-    idx, sub = _active_only(state, on)
+    idx, sub = active_only(state, on)
     t = tuple(a[idx] for a in tangents[1])
-    x0 = _primals(sub)
-    _, ta = jax.jvp(_fn(model, sub, None), (x0,), (t,))
-    _, tf = jax.jvp(_fn(fused, sub, None), (x0,), (t,))
-    _close(tf, ta)
+    x0 = field_primals(sub)
+    _, ta = jax.jvp(fields_step(model, sub, None), (x0,), (t,))
+    _, tf = jax.jvp(fields_step(fused, sub, None), (x0,), (t,))
+    assert_fields_close(tf, ta)
 
 
 def test_vmapped_fused_jvp_equals_a_loop(case):
     """jacfwd's vmap over tangents goes through the custom_vmap rule (tangent axis last)."""
     model, fused, state, on, tangents = case
-    x0 = _primals(state)
+    x0 = field_primals(state)
     stacked = tuple(jnp.stack(ts) for ts in zip(*tangents))
-    f = _fn(fused, state, on, 3)
+    f = fields_step(fused, state, on, 3)
     p, tb = jax.jit(jax.vmap(lambda t: jax.jvp(f, (x0,), (t,)), out_axes=(None, 0)))(stacked)
     for i, t in enumerate(tangents):
-        _, ta = jax.jvp(_fn(model, state, on, 3), (x0,), (t,))
-        _close(tuple(a[i] for a in tb), ta)
+        _, ta = jax.jvp(fields_step(model, state, on, 3), (x0,), (t,))
+        assert_fields_close(tuple(a[i] for a in tb), ta)
 
 
 def test_fused_jvp_batched_over_states(case):
     """An ensemble of derivatives (primal batched too) takes the rule's fallback."""
     model, fused, state, on, tangents = case
-    x0 = _primals(state)
+    x0 = field_primals(state)
     shifts = jnp.asarray([0.0, 1.0, -2.0])
 
     def one(model, shift, t):
         xs = (x0[0], x0[1] * (1 + 1e-3 * shift)) + x0[2:]
-        return jax.jvp(_fn(model, state, on, 2), (xs,), (t,))[1]
+        return jax.jvp(fields_step(model, state, on, 2), (xs,), (t,))[1]
 
     t = tangents[2]
     batched = jax.jit(jax.vmap(lambda s: one(fused, s, t)))(shifts)
     for i, sh in enumerate(shifts):
-        _close(tuple(a[i] for a in batched), one(model, sh, t))
+        assert_fields_close(tuple(a[i] for a in batched), one(model, sh, t))
 
 
 def test_fused_primal_is_the_step(case):

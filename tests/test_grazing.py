@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import CFG, SMALL_SETS
 
 import jaxmpm
 from jaxmpm import grazing as gz
@@ -20,15 +21,6 @@ from jaxmpm.capture import CAPTURED
 from jaxmpm.cli import main
 from jaxmpm.constants import SI
 from jaxmpm.forces import UniformBodyForce
-
-SMALL = dict(length=600e3, width=300e3, spacing=30e3,
-             layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)), impactor_particles=33,
-             mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3, dtype="float64")
-CFG = gz.GrazingConfig(**SMALL)
-SMALL_SETS = ["length=600e3", "width=300e3", "spacing=30e3", "topsoil_thickness=10e3",
-              "ice_thickness=10e3", "soil_thickness=20e3", "impactor_particles=33",
-              "mpm_duration=40", "t_end=3000", "height=400e3", "zone_radius=60e3",
-              "dtype=float64", "frames=3"]
 
 
 @pytest.fixture(scope="module")

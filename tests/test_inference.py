@@ -1,6 +1,6 @@
 """Inference: targets, losses, gradients, fitting with uncertainty, ensembles.
 
-Runs on the reduced grazing configuration of test_grazing (600 patch particles), float64.
+Runs on the reduced grazing configuration of helpers.CFG (600 patch particles), float64.
 """
 
 import dataclasses
@@ -15,11 +15,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import datasets_without_units
-from test_grazing import CFG
+from helpers import CFG, SMALL_SETS, datasets_without_units
 
 import inference as inf
-from inference.fit import Transform, _optimizer
+from inference.fit import _optimizer
 from jaxmpm import ConfigError, orbits
 from jaxmpm import grazing as gz
 from jaxmpm.capture import capture_weight
@@ -162,7 +161,7 @@ def test_forward_reverse_and_finite_differences_agree(short_target):
     mode (jacfwd), reverse mode (grad) and central differences."""
     cfg, tgt = SHORT, short_target
     x0 = TRUTH * np.array([1.15, 1.05, 1.2])
-    tf = Transform(mass_scale=cfg.nominal_mass)
+    tf = inf.Transform(mass_scale=cfg.nominal_mass)
     u0 = jnp.asarray(tf.unbounded(x0))
     fwd = jax.jit(jax.grad(inf.objective(tgt, cfg, cfg.nominal(), tf, mode="forward")))
     rev = jax.jit(jax.grad(inf.objective(tgt, cfg, cfg.nominal(), tf, mode="reverse")))
@@ -178,7 +177,7 @@ def test_forward_reverse_and_finite_differences_agree(short_target):
 
 # ----------------------------------------------------------------------------- fitting
 def test_bounds_transform_round_trip_and_refusals():
-    tf = Transform(mass_scale=1e18)
+    tf = inf.Transform(mass_scale=1e18)
     for x in ([0.1, 6e3, 3e17], [1.5, 2e4, 1e19]):
         np.testing.assert_allclose(np.asarray(tf.physical(tf.unbounded(x))), x, rtol=1e-10)
     for bad, match in (([0.0, 6e3, 1e18], "angle = 0.0"), ([0.1, 4e3, 1e18], "speed = 4000.0"),
@@ -448,7 +447,7 @@ import jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, {tests!r})
 import inference as inf
-from test_grazing import CFG
+from helpers import CFG
 from jaxmpm import grazing as gz
 cfg = dataclasses.replace(CFG, mpm_duration=15.0)
 xs = np.array([[math.radians(a), v, CFG.nominal_mass]
@@ -484,8 +483,6 @@ def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
 def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
     """A synthetic recovery from the command line: run, fit its trench from 13 deg,
     info, plot; fit-properties of the same trench; and bad input exits 2 with one line."""
-    from test_grazing import SMALL_SETS
-
     from jaxmpm.cli import main
 
     sets = [a for s in SMALL_SETS if not s.startswith("mpm_duration") for a in ("--set", s)]

@@ -1,7 +1,7 @@
 """Material constants and layer thicknesses as inputs of ``simulate`` (``properties=``): the
 many-parameter derivatives that reverse mode is offered for.
 
-Reduced grazing configuration of test_grazing, float64, 15 s of MPM (22 steps).
+Reduced grazing configuration of helpers.CFG, float64, 15 s of MPM (22 steps).
 """
 
 import dataclasses
@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_grazing import CFG
+from helpers import CFG
 
 import inference as inf
 from jaxmpm import ConfigError
