@@ -139,7 +139,7 @@ def test_step_applies_the_sphere_to_particles():
     xq, vq = np.asarray(q.x), np.asarray(q.v)
     r = np.linalg.norm(xq, axis=-1)
     inside = r < 0.4
-    assert inside.sum() >= 10
+    assert inside.sum() >= 10 and (~inside).sum() >= 10  # both cases are checked
     vr = np.sum(vq * xq, -1) / r
     # no particle moves further into the sphere: the projection removed a radial component of
     # up to the largest speed, so what is left of it is round-off of that speed

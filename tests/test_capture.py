@@ -61,8 +61,10 @@ def test_fragments_mass_and_centre_of_mass():
                             np.array([0.0, 1e-4, 2e-4, 1.0]), MU)
     m = np.array([1.0, 2.0, 3.0, 4.0])
     frags = C.fragments(np.asarray(r), np.asarray(v), m, linking_length=5e3, mu=MU)
-    assert [f.count for f in frags] == [3, 1] or [f.count for f in frags] == [1, 3]
-    big = max(frags, key=lambda f: f.count)
+    # largest (by mass) first: the three close particles (6 kg), then the fourth alone (4 kg)
+    assert [f.count for f in frags] == [3, 1]
+    assert [f.mass for f in frags] == [6.0, 4.0]
+    big = frags[0]
     np.testing.assert_allclose(big.mass, 6.0)
     np.testing.assert_allclose(big.r, (np.asarray(r)[:3] * m[:3, None]).sum(0) / 6.0)
     np.testing.assert_allclose(big.elements["a"], 9376e3, rtol=1e-3)

@@ -30,10 +30,14 @@ def test_orbits_file_layout(orbit_file):
             assert out[key].shape[0] == 64, key
         cls = out["class"][:]
         assert set(np.unique(cls)) <= {0, 1, 2}
-        # captured particles satisfy the criteria they were classified by
+        # captured particles satisfy the criteria they were classified by (the default
+        # cloud, launched east 600 km up at about the circular speed, is mostly captured)
         cap = cls == 0
+        assert cap.sum() > 0
         assert np.all(out["periapsis"][:][cap] > 3389.5e3) and np.all(out["e"][:][cap] < 1)
-        assert f["fragments/mass"].shape[0] >= 1 if cap.any() else True
+        # and the fragments are made of exactly the captured particles
+        assert f["fragments/mass"].shape[0] >= 1
+        assert int(f["fragments/count"][:].sum()) == int(cap.sum())
         missing = []
         f.visititems(lambda n, o: missing.append(n) if isinstance(o, h5py.Dataset)
                      and "units" not in o.attrs else None)

@@ -17,7 +17,7 @@ from helpers import CFG, SMALL_SETS
 
 import jaxmpm
 from jaxmpm import grazing as gz
-from jaxmpm.capture import CAPTURED
+from jaxmpm.capture import CAPTURED, CLASS_REIMPACTED
 from jaxmpm.cli import main
 from jaxmpm.constants import SI
 from jaxmpm.forces import UniformBodyForce
@@ -119,14 +119,42 @@ def test_a_second_simulate_in_the_process_reuses_the_diffrax_traces(monkeypatch)
 
 
 def test_captured_debris_left_the_grid_above_the_surface(outcome):
-    e = outcome.ejecta
-    cap = np.asarray(e.klass) == CAPTURED
-    x = np.asarray(outcome.final.state.particles.x)
-    alt = np.linalg.norm(x + [0, 0, SI["mars_radius"]], axis=-1) - SI["mars_radius"]
+    """Only debris that left the grid above the surface is classified captured.  The reduced
+    impact captures nothing, so in its final state three particles are made free 300 km up
+    on bound orbits whose periapsis clears the surface (captured), and three landed ones
+    (100 km below the surface) and three on the grid get the same velocities: none of those
+    six is captured, the landed ones count as re-impacted, the grid ones as unclassified."""
+    R, mu = SI["mars_radius"], SI["mars_gm"]
+    start = gz.initial(CFG.nominal(), CFG)
+    final = outcome.final
+    axes = np.asarray(start.axes)
+    up, along = axes[2], axes[0]
+    x_free = np.asarray(gz.to_site(jnp.asarray(((R + 300e3) * up)[None]), start.axes, R))[0]
+    x_landed = np.asarray(gz.to_site(jnp.asarray(((R - 100e3) * up)[None]), start.axes, R))[0]
+    # launched horizontally at apoapsis: periapsis 190-270 km up (as in the next test)
+    speeds = np.array([0.992, 0.995, 0.998]) * np.sqrt(mu / (R + 300e3))
+    v_site = (speeds[:, None] * along[None]) @ axes.T
+    free, landed, grid = np.arange(3), np.arange(3, 6), np.arange(6, 9)
+    p = final.state.particles
+    x = p.x.at[free].set(x_free).at[landed].set(x_landed)
+    v = p.v.at[free].set(v_site).at[landed].set(v_site).at[grid].set(v_site)
+    phase = final.phase.at[free].set(gz.FREE).at[landed].set(gz.LANDED).at[grid].set(gz.ON_GRID)
+    p = eqx.tree_at(lambda q: (q.x, q.v), p, (x, v))
+    c = gz.Coupled(gz.State(p, final.state.time, final.state.step), phase)
+    e = jax.jit(lambda c: gz.ejecta(CFG, start, c, gz.gravity_for(CFG)))(c)
+    klass = np.asarray(e.klass)
+    cap = klass == CAPTURED
+    np.testing.assert_array_equal(np.flatnonzero(cap), free)  # the three free ones alone
+    xs = np.asarray(c.state.particles.x)
+    alt = np.linalg.norm(xs + [0, 0, R], axis=-1) - R
     assert np.all(alt[cap] > 0)
-    # and nothing that never left the grid is reported as captured or escaped
-    on = np.asarray(outcome.final.phase) == gz.ON_GRID
-    assert np.all(np.asarray(e.klass)[on] == -1)
+    assert np.all(klass[landed] == CLASS_REIMPACTED)
+    # and nothing that never left the grid is reported as captured or escaped, here and in
+    # the reduced impact itself
+    on = np.asarray(phase) == gz.ON_GRID
+    assert on.sum() > 0 and np.all(klass[on] == -1)
+    on = np.asarray(final.phase) == gz.ON_GRID
+    assert on.sum() > 0 and np.all(np.asarray(outcome.ejecta.klass)[on] == -1)
 
 
 def test_obliquity_trend():

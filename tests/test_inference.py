@@ -476,6 +476,7 @@ def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
     xs, summ = inf.ensemble_read(str(out))
     assert xs.shape == (3, 3) and summ.trench_volume.shape == (3,)
     files = inf.ensemble_plot(xs, summ, tmp_path / "plots")
+    assert [os.path.basename(f) for f in files] == ["ensemble_trench.png", "ensemble_capture.png"]
     assert all(os.path.getsize(f) > 1000 for f in files)
 
 

@@ -113,8 +113,10 @@ def test_lithostatic_stress_and_masses_follow_the_layers():
     rows = gz.patch_rows(cfg)
     soil_top = [r for r, (i, j, _) in enumerate(rows) if i == 2 and j == 0][0]
     sel = patch.row == soil_top
+    assert sel.sum() > 0
     np.testing.assert_allclose(depth(p1.x)[sel] - depth(p0.x)[sel], dt_ice, rtol=1e-9)
     ice = patch.material == gz.material_names(cfg).index("ice")
+    assert ice.sum() > 0
     np.testing.assert_allclose(np.asarray(p1.mass)[:n][ice] / np.asarray(p0.mass)[:n][ice],
                                1.3 * ((SI["mars_radius"] - depth(p1.x)[ice])
                                       / (SI["mars_radius"] - depth(p0.x)[ice])) ** 2, rtol=1e-12)
