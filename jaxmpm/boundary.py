@@ -75,7 +75,7 @@ class BoxWalls(AbstractBoundary):
         for axis, sign, mask in separate:
             n = np.zeros(grid.dim)
             n[axis] = sign
-            separated = project("separate", p, jnp.asarray(n, p.dtype))
+            separated = project("separate", p, jnp.asarray(n, p.dtype)[None])
             p = jnp.where(jnp.asarray(mask)[:, None], separated, p)
         return p
 
@@ -116,7 +116,7 @@ class ReflectingSphere(AbstractBoundary):
         self.radius = jnp.asarray(radius, dtype)
 
     def _constrain(self, x, v):
-        r = x - self.centre.astype(x.dtype)
+        r = x - jnp.broadcast_to(self.centre.astype(x.dtype), x.shape)
         d2 = jnp.sum(r * r, axis=-1, keepdims=True)
         inside = d2 < self.radius.astype(x.dtype) ** 2
         safe = jnp.where(d2 > 0, d2, 1.0)  # double where: finite gradients at the centre

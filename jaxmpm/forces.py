@@ -41,7 +41,7 @@ class PointMassGravity(AbstractBodyForce):
         self.gm = jnp.asarray(gm, dtype)
 
     def __call__(self, x):
-        r = x - self.centre.astype(x.dtype)
+        r = x - jnp.broadcast_to(self.centre.astype(x.dtype), x.shape)
         r2 = jnp.sum(r * r, axis=-1, keepdims=True)
         safe = jnp.where(r2 > 0, r2, 1.0)
         # GM |r|^-3 from rsqrt: the JVP of r / |r|^3 squares |r|^3 (1e41 for Mars's radius),

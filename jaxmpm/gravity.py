@@ -51,18 +51,19 @@ class PlanetGravity(eqx.Module):
         self.axis = jnp.asarray(ax / np.linalg.norm(ax), jnp.float64)
 
     def acceleration(self, r: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
+        axis = jnp.broadcast_to(self.axis, r.shape)
         r2 = jnp.sum(r * r, -1, keepdims=True)
         rn = jnp.sqrt(r2)
-        z = jnp.sum(r * self.axis, -1, keepdims=True)
+        z = jnp.sum(r * axis, -1, keepdims=True)
         point = -self.mu * r / (r2 * rn)
         c = -1.5 * self.j2 * self.mu * self.radius**2 / (r2 * r2 * rn)
-        return point + c * ((1 - 5 * z**2 / r2) * r + 2 * z * self.axis)
+        return point + c * ((1 - 5 * z**2 / r2) * r + 2 * z * axis)
 
     def potential(self, r: Float[Array, "... 3"]) -> Float[Array, "..."]:
         """``Phi = -mu/r + mu J2 R^2 (3 (r.k)^2/r^2 - 1) / (2 r^3)`` [J/kg]."""
         r2 = jnp.sum(r * r, -1)
         rn = jnp.sqrt(r2)
-        z = jnp.sum(r * self.axis, -1)
+        z = jnp.sum(r * jnp.broadcast_to(self.axis, r.shape), -1)
         return -self.mu / rn + self.mu * self.j2 * self.radius**2 * (3 * z**2 / r2 - 1) / (
             2 * r2 * rn)
 

@@ -189,11 +189,13 @@ def site_axes(latitude, longitude, azimuth):
 
 def to_planet(x, axes, R):
     """Site-frame positions -> planet-centred."""
-    return (x + jnp.asarray([0.0, 0.0, R], x.dtype)) @ axes.astype(x.dtype)
+    centre = jnp.broadcast_to(jnp.asarray([0.0, 0.0, R], x.dtype), x.shape)
+    return (x + centre) @ axes.astype(x.dtype)
 
 
 def to_site(r, axes, R):
-    return r @ axes.T.astype(r.dtype) - jnp.asarray([0.0, 0.0, R], r.dtype)
+    x = r @ axes.T.astype(r.dtype)
+    return x - jnp.broadcast_to(jnp.asarray([0.0, 0.0, R], r.dtype), x.shape)
 
 
 def _surface_point(s, w, r, R):
@@ -374,7 +376,7 @@ def _lithostatic(depth, n, rho, thickness, nu, xp=np):
         sv = sv - rho[i] * g * xp.clip(depth - top, 0.0, thickness[i])
         top = top + thickness[i]
     sh = nu / (1 - nu) * sv
-    sig = sh[:, None, None] * (xp.eye(3, dtype=n.dtype) - n[:, :, None] * n[:, None, :]) + \
+    sig = sh[:, None, None] * (xp.eye(3, dtype=n.dtype)[None] - n[:, :, None] * n[:, None, :]) + \
         sv[:, None, None] * n[:, :, None] * n[:, None, :]
     return xp.stack([sig[:, 0, 0], sig[:, 1, 1], sig[:, 2, 2], sig[:, 1, 2], sig[:, 2, 0],
                      sig[:, 0, 1]], -1)
@@ -574,7 +576,7 @@ def initial(params: ImpactParams, cfg: GrazingConfig, adjoint=None,
     v_site = a.entry_v @ axes.T
     r_i = ap.impactor_radius(params.mass, params.density)
     unit = jnp.asarray(unit_ball(cfg.impactor_particles))
-    xi = centre + r_i * unit
+    xi = centre[None] + r_i * unit
     n_i = cfg.impactor_particles
     mat_i = impactor_materials(cfg)
     # the cores are denser: particle masses follow the material densities, scaled so that
@@ -626,7 +628,7 @@ def coupled_step(model: MPM, c: Coupled) -> Coupled:
     xk, vk = kdk(model.body_force, p.x, p.v, model.dt)
     x = jnp.where(free[:, None], xk, new.particles.x)
     v = jnp.where(free[:, None], vk, new.particles.v)
-    rc = x + jnp.asarray([0.0, 0.0, R], x.dtype)  # from the planet centre
+    rc = x + jnp.asarray([0.0, 0.0, R], x.dtype)[None]  # from the planet centre
     landed = (c.phase == LANDED) | (free & (jnp.sum(rc * rc, -1) < R * R))
     v = jnp.where(landed[:, None], 0.0, v)
     phase = jnp.where(landed, LANDED, jnp.where(model.grid.contains(x), ON_GRID, FREE))
@@ -682,7 +684,7 @@ def _surface_coordinates(x, n_patch):
     float64 when it is enabled."""
     R = SI["mars_radius"]
     xp = x[:n_patch].astype(jnp.float64) if jax.config.jax_enable_x64 else x[:n_patch]
-    r = xp + jnp.asarray([0.0, 0.0, R], xp.dtype)
+    r = xp + jnp.asarray([0.0, 0.0, R], xp.dtype)[None]
     rn = jnp.linalg.norm(r, axis=-1)
     s = R * jnp.arctan2(r[:, 0], r[:, 2])
     w = R * jnp.arcsin(jnp.clip(r[:, 1] / rn, -1, 1))

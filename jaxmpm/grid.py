@@ -77,7 +77,8 @@ class Grid(eqx.Module):
         """True where a particle lies inside the grid (its whole stencil exists)."""
         lo = jnp.asarray(self.origin, x.dtype)
         hi = jnp.asarray(self.upper, x.dtype)
-        return jnp.all((x >= lo) & (x < hi), axis=-1)
+        return jnp.all((x >= jnp.broadcast_to(lo, x.shape)) & (x < jnp.broadcast_to(hi, x.shape)),
+                       axis=-1)
 
 
 def stencil_offsets(dim: int) -> np.ndarray:
@@ -103,8 +104,9 @@ def _factors(grid: Grid, x):
     dim = grid.dim
     offsets = stencil_offsets(dim)  # (k, dim)
     inv_dx = 1.0 / grid.dx
-    xi = (x - jnp.asarray(grid.origin, x.dtype)) * jnp.asarray(inv_dx, x.dtype)
-    base = jnp.clip(jnp.floor(xi).astype(jnp.int32), 0, jnp.asarray(grid.cells, jnp.int32) - 1)
+    xi = (x - jnp.asarray(grid.origin, x.dtype)[None]) * jnp.asarray(inv_dx, x.dtype)
+    base = jnp.clip(jnp.floor(xi).astype(jnp.int32), 0,
+                    jnp.asarray(grid.cells, jnp.int32)[None] - 1)
     frac = xi - base.astype(x.dtype)  # in [0, 1) inside the grid
     w1 = jnp.stack([1.0 - frac, frac], axis=-1)  # (n, dim, 2)
     d1 = jnp.broadcast_to(jnp.asarray([-inv_dx, inv_dx], x.dtype), w1.shape)
@@ -130,7 +132,7 @@ def stencil(grid: Grid, x: Float[Array, "n dim"]) -> Stencil:
                     for k in range(dim)], axis=-1)
     strides = np.cumprod((1,) + grid.shape[:0:-1])[::-1].astype(np.int32)  # C order
     node = base[:, None, :] + stencil_offsets(dim)[None]
-    index = jnp.sum(node * strides, axis=-1, dtype=jnp.int32)
+    index = jnp.sum(node * strides[None, None], axis=-1, dtype=jnp.int32)
     return Stencil(index=index, N=N, dN=dN)
 
 

@@ -40,7 +40,9 @@ def voigt_stiffness(youngs_modulus, poissons_ratio, dim: int = 3) -> Array:
     mu = mu[..., None, None]
     normal = jnp.asarray(np.diag([1.0, 1, 1, 0, 0, 0]), lam.dtype)
     block = jnp.asarray(np.pad(np.ones((3, 3)), ((0, 3), (0, 3))), lam.dtype)
-    C = lam * block + mu * (normal + jnp.eye(6, dtype=lam.dtype))
+    shape = lam.shape[:-2] + (6, 6)
+    C = (lam * jnp.broadcast_to(block, shape)
+         + mu * jnp.broadcast_to(normal + jnp.eye(6, dtype=lam.dtype), shape))
     idx = np.asarray(VOIGT[dim])
     return C[..., idx[:, None], idx[None, :]]
 

@@ -38,7 +38,7 @@ def _loss_fn(setup, checkpoints=None):
         xa = jnp.where(lower[:, None], fin.particles.x, 0.0)
         n = float(np.sum(setup.body_id == 0))
         c = jnp.sum(xa, 0) / n
-        spread = jnp.sum(jnp.where(lower[:, None], (fin.particles.x - c) ** 2, 0.0)) / n
+        spread = jnp.sum(jnp.where(lower[:, None], (fin.particles.x - c[None]) ** 2, 0.0)) / n
         return spread + jnp.sum(fin.particles.stress[:, 0] ** 2) * 1e-8
 
     return loss

@@ -30,7 +30,7 @@ def random_stress(n, scale, seed=0):
 
 def test_inside_the_yield_surface_nothing_changes():
     dp = table(c=1e7, mu=0.5)
-    s = random_stress(100, 1e5) - jnp.asarray([1e6, 1e6, 1e6, 0, 0, 0])  # small, compressive
+    s = random_stress(100, 1e5) - jnp.asarray([[1e6, 1e6, 1e6, 0, 0, 0]])  # small, compressive
     np.testing.assert_array_equal(dp(jnp.zeros(100, int), s), s)
 
 
