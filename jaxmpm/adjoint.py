@@ -58,7 +58,9 @@ def _fused_fwd(static, arrays, state, active):
 def _fused_bwd(static, res, ct):
     arrays, state, active = res
     d_arrays, d_particles = _adjoint(static, arrays, state, active, ct.particles)
-    d_state = State(particles=d_particles, time=ct.time, step=None)
+    # in the state's structure, not through State(...), whose annotations describe primals
+    d_state = eqx.tree_at(lambda s: (s.particles, s.time, s.step), state,
+                          (d_particles, ct.time, None))
     return d_arrays, d_state, None
 
 
@@ -181,7 +183,10 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
     def old(c, c_new):
         return c_new if active is None else c_new + _keep(~active, c, 0.0)
 
-    d_particles = Particles(x=old(ct.x, x_b), v=old(ct.v, v_b), mass=ct.mass + m_pb,
-                            volume=old(ct.volume, V_b), stress=old(ct.stress, S_b + S_sig),
-                            material=None)
+    # the primal's structure with the cotangents (None for the material ids); not through
+    # Particles(...), whose annotations describe primal particles
+    d_particles = eqx.tree_at(
+        lambda q: (q.x, q.v, q.mass, q.volume, q.stress, q.material), p,
+        (old(ct.x, x_b), old(ct.v, v_b), ct.mass + m_pb, old(ct.volume, V_b),
+         old(ct.stress, S_b + S_sig), None))
     return d_ar, d_particles

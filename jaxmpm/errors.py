@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 
 class ConfigError(ValueError):
     """Bad input, found before anything compiles.
@@ -11,7 +13,7 @@ class ConfigError(ValueError):
     """
 
 
-def require(condition: bool, name: str, value, valid: str) -> None:
+def require(condition: bool | np.bool_, name: str, value, valid: str) -> None:
     """Raise :class:`ConfigError` unless ``condition`` holds.
 
     >>> require(2 > 0, "cells", 2, "an integer >= 1")

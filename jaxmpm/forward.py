@@ -115,9 +115,12 @@ def _fused_jvp(static, primals, tangents):
             jax.tree.map(lambda _: False, new), tuple(True for _ in dt))
 
     new, dt = tangent_step(arrays, state, active, t)
-    dparts = Particles(**dict(zip(_FIELDS, dt)), material=_no_tangent(new.particles.material))
-    return new, State(particles=dparts, time=_instantiate(tangents[1].time),
-                      step=_no_tangent(new.step))
+    # the tangents in the state's structure; not built by Particles(...) and State(...), whose
+    # annotations (checked under jaxtyping's import hook) describe primals, not float0 leaves
+    dparts = eqx.tree_at(lambda q: tuple(getattr(q, f) for f in _FIELDS + ("material",)),
+                         new.particles, (*dt, _no_tangent(new.particles.material)))
+    return new, eqx.tree_at(lambda s: (s.particles, s.time, s.step), new,
+                            (dparts, _instantiate(tangents[1].time), _no_tangent(new.step)))
 
 
 _fused.defjvp(_fused_jvp, symbolic_zeros=True)

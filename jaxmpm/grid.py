@@ -73,7 +73,7 @@ class Grid(eqx.Module):
         axes = [o + self.dx * jnp.arange(n, dtype=dtype) for o, n in zip(self.origin, self.shape)]
         return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
 
-    def contains(self, x: Float[Array, "n dim"]) -> Array:
+    def contains(self, x: Float[Array | np.ndarray, "n dim"]) -> Array:
         """True where a particle lies inside the grid (its whole stencil exists)."""
         lo = jnp.asarray(self.origin, x.dtype)
         hi = jnp.asarray(self.upper, x.dtype)

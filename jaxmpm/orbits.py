@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .constants import strip
 
@@ -42,17 +42,17 @@ class Elements(eqx.Module):
         energy: specific orbital energy ``v^2/2 - mu/r`` [J/kg].
     """
 
-    a: Float[Array, "..."]
-    e: Float[Array, "..."]
-    i: Float[Array, "..."]
-    raan: Float[Array, "..."]
-    argp: Float[Array, "..."]
-    true_anomaly: Float[Array, "..."]
-    mean_anomaly: Float[Array, "..."]
-    periapsis: Float[Array, "..."]
-    apoapsis: Float[Array, "..."]
-    a_eq: Float[Array, "..."]
-    energy: Float[Array, "..."]
+    a: Float[ArrayLike, "..."]
+    e: Float[ArrayLike, "..."]
+    i: Float[ArrayLike, "..."]
+    raan: Float[ArrayLike, "..."]
+    argp: Float[ArrayLike, "..."]
+    true_anomaly: Float[ArrayLike, "..."]
+    mean_anomaly: Float[ArrayLike, "..."]
+    periapsis: Float[ArrayLike, "..."]
+    apoapsis: Float[ArrayLike, "..."]
+    a_eq: Float[ArrayLike, "..."]
+    energy: Float[ArrayLike, "..."]
 
 
 def _norm(x):
@@ -91,7 +91,7 @@ def _mean_anomaly(e, nu):
     return jnp.where(elliptic, M_ell, jnp.where(hyperbolic, M_hyp, M_par))
 
 
-def elements(r: Float[Array, "... 3"], v: Float[Array, "... 3"], mu) -> Elements:
+def elements(r: Float[ArrayLike, "... 3"], v: Float[ArrayLike, "... 3"], mu) -> Elements:
     """Osculating elements of position ``r`` [m] and velocity ``v`` [m/s] about ``mu`` [m^3/s^2]
     (each may be an astropy Quantity; the result is SI floats and radians)."""
     r, v = jnp.asarray(strip(r, "m")), jnp.asarray(strip(v, "m/s"))

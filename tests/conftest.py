@@ -8,6 +8,9 @@
   the library says ``[None]`` or ``jnp.broadcast_to`` where it means it.  The environment
   variable carries the same setting to the Python subprocesses the tests start (the sharded
   and multi-host ensembles, the notebooks' kernels, ``python -m jaxmpm``).
+* The jaxtyping annotations of ``jaxmpm`` and ``inference`` are checked at run time with
+  beartype: pyproject.toml's ``--jaxtyping-packages`` installs jaxtyping's import hook before
+  this file is loaded (and so before anything imports the packages).
 * matplotlib draws with the non-interactive Agg backend.
 * hypothesis: no per-example deadline (the first example of a shape pays for JAX's tracing),
   50 examples per property.

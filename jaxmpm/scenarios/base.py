@@ -163,8 +163,10 @@ class Scenario:
             values[key] = self.parameter(key).convert(value)
         return values
 
-    def build(self, overrides: Mapping[str, Any] | None = None, **kwargs) -> Setup:
-        """Validate the configuration and build the model and initial state."""
+    def build(self, overrides: Mapping[str, Any] | None = None, **kwargs) -> Any:
+        """Validate the configuration and build the model and initial state: a :class:`Setup`
+        for ``kind == "mpm"``, the scenario's own setup otherwise (``GrazingSetup``,
+        ``OrbitSetup``)."""
         return self.builder(self.config(overrides, **kwargs))
 
 
