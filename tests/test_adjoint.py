@@ -22,6 +22,8 @@ from helpers import FIELDS, active_only, assert_fields_close, field_primals, fie
 from jaxmpm import mpm as M
 from jaxmpm.grid import hessian_pairs
 
+pytestmark = pytest.mark.slow  # every test here runs on the impact state (conftest.impact)
+
 
 @pytest.fixture(scope="module")
 def case(impact):

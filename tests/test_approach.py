@@ -51,6 +51,7 @@ def test_zone_entry_is_exact(run):
     assert float(ap.start_time) < float(ap.entry_time) < 0.0
 
 
+@pytest.mark.slow
 def test_entry_state_gradients_match_central_differences():
     base = jnp.asarray([np.radians(15.0), 10e3, 1.78e18])
 

@@ -34,6 +34,7 @@ def case(impact):
     return model, fused, state, on, tangents
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("steps", [1, 5])
 def test_fused_jvp_equals_autodiff(case, steps):
     model, fused, state, on, tangents = case
@@ -45,6 +46,7 @@ def test_fused_jvp_equals_autodiff(case, steps):
     assert_fields_close(tf, ta)
 
 
+@pytest.mark.slow
 def test_fused_jvp_without_active_mask(case):
     model, fused, state, on, tangents = case
     idx, sub = active_only(state, on)
@@ -55,6 +57,7 @@ def test_fused_jvp_without_active_mask(case):
     assert_fields_close(tf, ta)
 
 
+@pytest.mark.slow
 def test_vmapped_fused_jvp_equals_a_loop(case):
     """jacfwd's vmap over tangents goes through the custom_vmap rule (tangent axis last)."""
     model, fused, state, on, tangents = case
@@ -67,6 +70,7 @@ def test_vmapped_fused_jvp_equals_a_loop(case):
         assert_fields_close(tuple(a[i] for a in tb), ta)
 
 
+@pytest.mark.slow
 def test_fused_jvp_batched_over_states(case):
     """An ensemble of derivatives (primal batched too) takes the rule's fallback."""
     model, fused, state, on, tangents = case
@@ -83,6 +87,7 @@ def test_fused_jvp_batched_over_states(case):
         assert_fields_close(tuple(a[i] for a in batched), one(model, sh, t))
 
 
+@pytest.mark.slow
 def test_fused_primal_is_the_step(case):
     model, fused, state, on, _ = case
     a = jax.jit(lambda s: M.step(model, s, active=on))(state)
@@ -99,6 +104,7 @@ def test_fused_rule_is_musl_only():
         dataclasses.replace(model, jvp="reverse")
 
 
+@pytest.mark.slow
 def test_fused_rule_hands_model_parameter_tangents_to_autodiff(case):
     """Tangents of material constants (what simulate's properties= differentiates) go to
     JAX's own rule: the same derivative as the autodiff step, alone and mixed with state

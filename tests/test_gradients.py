@@ -56,7 +56,8 @@ P0 = jnp.asarray([1000.0, 1.0], jnp.float64)
 EPS = np.array([1e-3, 1e-6])  # relative steps ~1e-6: truncation ~1e-12, round-off ~1e-10
 
 
-@pytest.mark.parametrize("checkpoints", [None, 5, "all", "sqrt"])
+@pytest.mark.parametrize("checkpoints", [None, pytest.param(5, marks=pytest.mark.slow),
+                                         pytest.param("all", marks=pytest.mark.slow), "sqrt"])
 def test_grad_matches_central_differences(setup, checkpoints):
     loss = _loss_fn(setup, checkpoints)
     g = np.asarray(jax.jit(jax.grad(loss))(P0))
@@ -75,6 +76,7 @@ def test_jvp_matches_central_differences(setup):
         np.testing.assert_allclose(float(jv), float(fd), rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_forward_and_reverse_agree(setup):
     rev = jax.jit(jax.grad(_loss_fn(setup, 5)))(P0)
     fwd = jax.jit(jax.jacfwd(_loss_fn(setup)))(P0)

@@ -31,6 +31,7 @@ def test_kepler_period_energy_angular_momentum_over_ten_orbits(e):
     assert np.max(np.linalg.norm(back - np.asarray(r0), axis=-1)) / a < 1e-8
 
 
+@pytest.mark.slow
 def test_j2_nodal_and_apsidal_precession_match_secular_theory():
     g = G.PlanetGravity()  # Mars J2
     a, e, i = 2.5 * R, 0.1, np.radians(35.0)
@@ -66,6 +67,7 @@ def test_reimpact_event_is_exact_and_escape_is_flagged():
     np.testing.assert_allclose(float(f.t[0]), dM / n, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_surface_launch_under_central_force_is_never_captured():
     rng = np.random.default_rng(4)
     n = 400

@@ -28,6 +28,7 @@ def outcome():
     return jax.jit(lambda p: gz.simulate(p, CFG))(CFG.nominal())
 
 
+@pytest.mark.slow
 def test_mass_budget_closes_every_step(outcome):
     b = outcome.budget
     total = b["mass_on_grid"] + b["mass_free"] + b["mass_landed"]
@@ -80,12 +81,14 @@ def test_handoffs_conserve_mass_and_momentum():
     assert int(jnp.sum(final.phase == gz.FREE)) > 0
 
 
+@pytest.mark.slow
 def test_same_config_same_result(outcome):
     again = jax.jit(lambda p: gz.simulate(p, CFG))(CFG.nominal())
     for a, b in zip(jax.tree.leaves(outcome), jax.tree.leaves(again)):
         assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.slow
 def test_the_control_run_is_shared_by_configurations_that_differ_in_the_flights(outcome):
     """A reverse-mode fit runs ``checkpoints="sqrt"``, other tolerances change the flights
     only: none of them runs (and compiles) the control run again."""
@@ -99,6 +102,7 @@ def test_the_control_run_is_shared_by_configurations_that_differ_in_the_flights(
     assert after.misses == before.misses and after.hits > before.hits
 
 
+@pytest.mark.slow
 def test_a_second_simulate_in_the_process_reuses_the_diffrax_traces(monkeypatch):
     """The approach's and the free flights' solves are jitted on their own: a second
     ``simulate`` traced in the same process (a fit's gradient after its loss, the next
@@ -118,6 +122,7 @@ def test_a_second_simulate_in_the_process_reuses_the_diffrax_traces(monkeypatch)
     assert len(calls) == first + 1
 
 
+@pytest.mark.slow
 def test_captured_debris_left_the_grid_above_the_surface(outcome):
     """Only debris that left the grid above the surface is classified captured.  The reduced
     impact captures nothing, so in its final state three particles are made free 300 km up
@@ -157,6 +162,7 @@ def test_captured_debris_left_the_grid_above_the_surface(outcome):
     assert on.sum() > 0 and np.all(np.asarray(outcome.ejecta.klass)[on] == -1)
 
 
+@pytest.mark.slow
 def test_obliquity_trend():
     """Gault & Wedekind (1978): a vertical impact leaves a near-circular crater, a 10 deg
     one an elongated crater.  Elongation is the depth-weighted sqrt(var_along /
@@ -175,6 +181,7 @@ def test_obliquity_trend():
     assert float(tr.volume[1]) > 1.5 * float(tr.volume[0])
 
 
+@pytest.mark.slow
 def test_soft_captured_mass_through_the_flight_stage_matches_finite_differences(outcome):
     """simulate's ejecta stage (diffrax free flight to t_end with re-impact and escape
     events, capture weight, mass sum) on the reduced run's final state, with three of its
@@ -219,6 +226,7 @@ def test_soft_captured_mass_through_the_flight_stage_matches_finite_differences(
     np.testing.assert_allclose(g[0], jv, rtol=1e-6)  # measured 1e-15
 
 
+@pytest.mark.slow
 def test_surface_launches_under_the_central_force_are_never_captured(outcome):
     """REFERENCE.md: under a central force any orbit through radius r has periapsis <= r,
     so debris launched from the surface cannot be captured.  simulate's flight stage with
@@ -249,6 +257,7 @@ def test_surface_launches_under_the_central_force_are_never_captured(outcome):
     assert np.all(np.isin(klass, [1, 2])) and np.sum(klass == 1) > n // 2
 
 
+@pytest.mark.slow
 def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
     """ejecta solves the free particles a chunk at a time, sorted first, skipping chunks
     with none: 12 free particles scattered over the array, in chunks of 5 (three chunks
@@ -291,6 +300,7 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
                                           np.asarray(getattr(one, name)), err_msg=name)
 
 
+@pytest.mark.slow
 def test_vmap_equals_loop():
     cfg = dataclasses.replace(CFG, mpm_duration=15.0)
     base = cfg.nominal()
@@ -306,6 +316,7 @@ def test_vmap_equals_loop():
     np.testing.assert_allclose(np.asarray(batched), single, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_jvp_and_grad_of_soft_measures_match_finite_differences():
     cfg = dataclasses.replace(CFG, mpm_duration=15.0)
     base = cfg.nominal()
@@ -331,6 +342,7 @@ def test_jvp_and_grad_of_soft_measures_match_finite_differences():
         np.testing.assert_allclose(g[k], jv, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, capsys):
     sets = [a for s in SMALL_SETS for a in ("--set", s)]
     full = tmp_path / "full.h5"
@@ -388,6 +400,7 @@ def test_presets_and_the_literal_table2_warning(capsys, tmp_path):
     assert "angle" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_float32_forward_mode_is_finite_and_agrees_with_float64():
     """Planetary masses overflow float32 in a quotient's JVP unless the step divides by the
     reciprocal; this guards it."""

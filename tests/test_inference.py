@@ -66,11 +66,13 @@ def test_valles_target_narrow_ends_wide_middle():
 
 
 # ------------------------------------------------------------------------------ losses
+@pytest.mark.slow
 def test_trench_loss_is_zero_on_its_own_target(truth_outcome, synthetic):
     loss = float(inf.loss(truth_outcome, CFG, synthetic))
     assert loss < 1e-28
 
 
+@pytest.mark.slow
 def test_trench_loss_gradients_are_finite_everywhere(truth_outcome):
     """Through the depth map: on the simulated one, an empty one, a flat one, and one with a
     net raised surface (in each row one column 0.2 thresholds deep, the others raised by 0.5:
@@ -124,6 +126,7 @@ def test_orbit_loss_is_zero_on_its_own_target():
     assert float(jnp.sum(res2 * res2)) > 1e-3
 
 
+@pytest.mark.slow
 def test_orbit_loss_gradients_finite_and_match_finite_differences():
     tgt = inf.phobos_deimos()
     r, v = _moon_states(tgt)
@@ -156,6 +159,7 @@ def test_orbit_loss_gradients_finite_and_match_finite_differences():
 
 
 # --------------------------------------------------------------------------- gradients
+@pytest.mark.slow
 def test_forward_reverse_and_finite_differences_agree(short_target):
     """d loss / d(angle, speed, mass) through simulate, float64, a reduced config: forward
     mode (jacfwd), reverse mode (grad) and central differences."""
@@ -186,6 +190,7 @@ def test_bounds_transform_round_trip_and_refusals():
             tf.unbounded(bad)
 
 
+@pytest.mark.slow
 def test_fit_recovers_synthetic_parameters(synthetic, tmp_path):
     """From (14 deg, 11.5 km/s, 1.6 x mass): the angle comes back within 0.5 deg and the
     kinetic energy within 3% (measured: 0.17 deg, 0.4%, loss 2.3 -> 1e-4 in 60 Adam steps);
@@ -215,6 +220,7 @@ def test_fit_recovers_synthetic_parameters(synthetic, tmp_path):
     assert abs(x2[2] / TRUTH[2] - 1) < 0.05
 
 
+@pytest.mark.slow
 def test_fit_refuses_bad_input_before_compiling(synthetic):
     for kw, match in ((dict(optimizer="sgd"), "optimizer = 'sgd'"), (dict(steps=0), "steps = 0"),
                       (dict(learning_rate=-1.0), "learning_rate = -1.0"),
@@ -239,6 +245,7 @@ def test_fit_refuses_bad_input_before_compiling(synthetic):
         inf.named("phobos-deimos", 0.5)
 
 
+@pytest.mark.slow
 def test_lbfgs_and_nonfinite_guard(short_target, tmp_path):
     cfg, tgt = SHORT, short_target
     start = TRUTH * np.array([1.3, 1.0, 1.0])
@@ -338,6 +345,7 @@ def test_gauss_newton_is_exact_for_badly_scaled_columns_and_flags_undetermined_o
     assert np.all(np.isinf(np.diag(inf.gauss_newton(np.zeros((4, 3))))))
 
 
+@pytest.mark.slow
 def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synthetic):
     """The Laplace covariance is ``(J^T J)^-1`` (exact for linear models, above) of the
     forward-mode residual Jacobian J, here checked column by column against central
@@ -382,6 +390,7 @@ def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synt
             inf.laplace(synthetic, CFG, kw.pop("x", x), **kw)
 
 
+@pytest.mark.slow
 def test_landscape_slice_is_the_loss_and_compiles_once(truth_outcome, synthetic, tmp_path):
     """A 3 x 3 slice in (angle, mass) about the truth: zero at the centre (the loss on its
     own target) and each point the loss of its own run, to round-off: the batched program is
@@ -460,6 +469,7 @@ print(json.dumps({{"devices": jax.device_count(), "batched": res.trench_volume.t
 """
 
 
+@pytest.mark.slow
 def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
     out = tmp_path / "ens.h5"
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
@@ -481,6 +491,7 @@ def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
 
 
 # -------------------------------------------------------------------------------- CLI
+@pytest.mark.slow
 def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
     """A synthetic recovery from the command line: run, fit its trench from 13 deg,
     info, plot; fit-properties of the same trench; and bad input exits 2 with one line."""
@@ -580,6 +591,7 @@ def test_long_cli_jobs_end_in_one_line_when_interrupted_or_failing(capsys):
     assert capsys.readouterr().err == "jaxmpm: warning: fit start 1: the loss is not finite\n"
 
 
+@pytest.mark.slow
 def test_multihost_example_runs_in_two_processes(tmp_path):
     """The jax.distributed example (README, "Ensembles"): two local processes, one CPU
     device each, gloo collectives; process 0 writes the gathered ensemble."""

@@ -71,6 +71,7 @@ def test_disks_separate_with_velocities_reversed(disks):
     assert gap > 0.4 + 0.05  # centres further apart than touching disks plus a cell
 
 
+@pytest.mark.slow
 def test_disks_energy_dip_falls_with_resolution():
     dips = []
     for cells in (20, 40):
@@ -103,6 +104,7 @@ def test_balls3d_energy_momentum_and_hertz_convergence():
     assert errors[2] < 0.18
 
 
+@pytest.mark.slow
 def test_bar_period_converges_to_analytic():
     Ta = S.bar_period(1.0, 1e6, 0.0, 1000.0)
     errs = []
@@ -114,6 +116,7 @@ def test_bar_period_converges_to_analytic():
     assert errs[0] / errs[2] > 8
 
 
+@pytest.mark.slow
 def test_float32_runs_and_agrees_with_float64():
     _, s32, d32 = _run("disks", dtype="float32", t_end=2.0)
     _, s64, d64 = _run("disks", dtype="float64", t_end=2.0)
