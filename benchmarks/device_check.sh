@@ -69,7 +69,9 @@ ref=../shared/benchmarks
 part mpm 25 python3 benchmarks/bench_mpm.py --n 100000 --repeats 3 --ref-dir "$ref" > "$OUT/mpm.json"
 # correctness on the GPU, last (the longest part; what it leaves undone costs no figure
 # above): the transfers, the fused forward rule and the adjoint against JAX's own
-# derivatives, jit against eager, vmap against a loop
-part tests 150 python3 -m pytest -q -p no:cacheprovider tests/test_transfer.py \
+# derivatives, jit against eager, vmap against a loop (with pyproject's jaxtyping/beartype
+# checks where the image has beartype; without them, not failing on the missing module)
+nocheck=$(python3 -c "import beartype" 2>/dev/null || echo "-o addopts=-ra")
+part tests 150 python3 -m pytest -q -p no:cacheprovider $nocheck tests/test_transfer.py \
     tests/test_forward.py tests/test_adjoint.py tests/test_jit_vmap.py 2>&1 | tee "$OUT/tests.txt"
 exit 0
