@@ -14,7 +14,7 @@ class ConfigError(ValueError):
     """
 
 
-def require(condition: bool, name: str, value, valid: str) -> None:
+def require(condition: bool | np.bool_, name: str, value, valid: str) -> None:
     """Raise :class:`ConfigError` unless ``condition`` holds.
 
     >>> require(2 > 0, "cells", 2, "an integer >= 1")

@@ -5,7 +5,6 @@ momentum, runs repeat, simulate vmaps and differentiates, the CLI run resumes to
 result, and the obliquity trend of oblique-impact experiments holds.
 """
 
-import dataclasses
 
 import equinox as eqx
 import h5py
@@ -13,22 +12,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import CFG, SMALL_SETS
 
 import jaxmpm
 import jaxmpm.outcome._ejecta
-from jaxmpm.gravity.capture import CAPTURED
+from jaxmpm.gravity.capture import CAPTURED, CLASS_REIMPACTED
 from jaxmpm.cli import main
 from jaxmpm.constants import SI
 from jaxmpm.mpm import UniformBodyForce
-
-SMALL = dict(length=600e3, width=300e3, spacing=30e3,
-             layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)), impactor_particles=33,
-             mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3, dtype="float64")
-CFG = jaxmpm.GrazingConfig().replace(**SMALL)
-SMALL_SETS = ["length=600e3", "width=300e3", "spacing=30e3", "topsoil_thickness=10e3",
-              "ice_thickness=10e3", "soil_thickness=20e3", "impactor_particles=33",
-              "mpm_duration=40", "t_end=3000", "height=400e3", "zone_radius=60e3",
-              "dtype=float64", "frames=3"]
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +27,7 @@ def outcome():
     return jax.jit(lambda p, c=jaxmpm.control_run(CFG): jaxmpm.simulate(p, CFG, control=c))(CFG.nominal())
 
 
+@pytest.mark.slow
 def test_mass_budget_closes_every_step(outcome):
     b = outcome.budget
     total = b["mass_on_grid"] + b["mass_free"] + b["mass_landed"]
@@ -88,12 +80,14 @@ def test_handoffs_conserve_mass_and_momentum():
     assert int(jnp.sum(final.phase == jaxmpm.impact.FREE)) > 0
 
 
+@pytest.mark.slow
 def test_same_config_same_result(outcome):
     again = jax.jit(lambda p, c=jaxmpm.control_run(CFG): jaxmpm.simulate(p, CFG, control=c))(CFG.nominal())
     for a, b in zip(jax.tree.leaves(outcome), jax.tree.leaves(again)):
         assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.slow
 def test_the_control_run_is_shared_by_configurations_that_differ_in_the_flights(outcome):
     """Other tolerances, J2 or the capture margin change the flights only: none of them runs
     (and compiles) the control run again (the same cached object), while a field of the MPM
@@ -106,6 +100,7 @@ def test_the_control_run_is_shared_by_configurations_that_differ_in_the_flights(
     assert CFG.replace(courant=0.25).without_flight() != CFG.without_flight()
 
 
+@pytest.mark.slow
 def test_a_second_simulate_in_the_process_reuses_the_diffrax_traces(monkeypatch):
     """The approach's and the free flights' solves are jitted on their own: a second
     ``simulate`` traced in the same process (a fit's gradient after its loss, the next
@@ -125,17 +120,47 @@ def test_a_second_simulate_in_the_process_reuses_the_diffrax_traces(monkeypatch)
     assert len(calls) == first + 1
 
 
+@pytest.mark.slow
 def test_captured_debris_left_the_grid_above_the_surface(outcome):
-    e = outcome.ejecta
-    cap = np.asarray(e.klass) == CAPTURED
-    x = np.asarray(outcome.final.state.particles.x)
-    alt = np.linalg.norm(x + [0, 0, SI["mars_radius"]], axis=-1) - SI["mars_radius"]
+    """Only debris that left the grid above the surface is classified captured.  The reduced
+    impact captures nothing, so in its final state three particles are made free 300 km up
+    on bound orbits whose periapsis clears the surface (captured), and three landed ones
+    (100 km below the surface) and three on the grid get the same velocities: none of those
+    six is captured, the landed ones count as re-impacted, the grid ones as unclassified."""
+    R, mu = SI["mars_radius"], SI["mars_gm"]
+    start = jaxmpm.impact.initial(CFG.nominal(), CFG)
+    final = outcome.final
+    axes = np.asarray(start.axes)
+    up, along = axes[2], axes[0]
+    x_free = np.asarray(jaxmpm.impact.to_site(jnp.asarray(((R + 300e3) * up)[None]), start.axes, R))[0]
+    x_landed = np.asarray(jaxmpm.impact.to_site(jnp.asarray(((R - 100e3) * up)[None]), start.axes, R))[0]
+    # launched horizontally at apoapsis: periapsis 190-270 km up (as in the next test)
+    speeds = np.array([0.992, 0.995, 0.998]) * np.sqrt(mu / (R + 300e3))
+    v_site = (speeds[:, None] * along[None]) @ axes.T
+    free, landed, grid = np.arange(3), np.arange(3, 6), np.arange(6, 9)
+    p = final.state.particles
+    x = p.x.at[free].set(x_free).at[landed].set(x_landed)
+    v = p.v.at[free].set(v_site).at[landed].set(v_site).at[grid].set(v_site)
+    phase = final.phase.at[free].set(jaxmpm.impact.FREE).at[landed].set(jaxmpm.impact.LANDED).at[grid].set(jaxmpm.impact.ON_GRID)
+    p = eqx.tree_at(lambda q: (q.x, q.v), p, (x, v))
+    c = jaxmpm.impact.Coupled(jaxmpm.State(p, final.state.time, final.state.step), phase)
+    e = jax.jit(lambda c: jaxmpm.outcome.ejecta(CFG, start, c, jaxmpm.impact.gravity_for(CFG)))(c)
+    klass = np.asarray(e.klass)
+    cap = klass == CAPTURED
+    np.testing.assert_array_equal(np.flatnonzero(cap), free)  # the three free ones alone
+    xs = np.asarray(c.state.particles.x)
+    alt = np.linalg.norm(xs + [0, 0, R], axis=-1) - R
     assert np.all(alt[cap] > 0)
-    # and nothing that never left the grid is reported as captured or escaped
-    on = np.asarray(outcome.final.phase) == jaxmpm.impact.ON_GRID
-    assert np.all(np.asarray(e.klass)[on] == -1)
+    assert np.all(klass[landed] == CLASS_REIMPACTED)
+    # and nothing that never left the grid is reported as captured or escaped, here and in
+    # the reduced impact itself
+    on = np.asarray(phase) == jaxmpm.impact.ON_GRID
+    assert on.sum() > 0 and np.all(klass[on] == -1)
+    on = np.asarray(final.phase) == jaxmpm.impact.ON_GRID
+    assert on.sum() > 0 and np.all(np.asarray(outcome.ejecta.klass)[on] == -1)
 
 
+@pytest.mark.slow
 def test_obliquity_trend():
     """Gault & Wedekind (1978): a vertical impact leaves a near-circular crater, a 10 deg
     one an elongated crater.  Elongation is the depth-weighted sqrt(var_along /
@@ -154,6 +179,7 @@ def test_obliquity_trend():
     assert float(tr.volume[1]) > 1.5 * float(tr.volume[0])
 
 
+@pytest.mark.slow
 def test_soft_captured_mass_through_the_flight_stage_matches_finite_differences(outcome):
     """simulate's ejecta stage (diffrax free flight to t_end with re-impact and escape
     events, capture weight, mass sum) on the reduced run's final state, with three of its
@@ -198,6 +224,7 @@ def test_soft_captured_mass_through_the_flight_stage_matches_finite_differences(
     np.testing.assert_allclose(g[0], jv, rtol=1e-6)  # measured 1e-15
 
 
+@pytest.mark.slow
 def test_surface_launches_under_the_central_force_are_never_captured(outcome):
     """docs/reference.md: under a central force any orbit through radius r has periapsis <= r,
     so debris launched from the surface cannot be captured.  simulate's flight stage with
@@ -228,6 +255,7 @@ def test_surface_launches_under_the_central_force_are_never_captured(outcome):
     assert np.all(np.isin(klass, [1, 2])) and np.sum(klass == 1) > n // 2
 
 
+@pytest.mark.slow
 def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
     """ejecta solves the free particles a chunk at a time, sorted first, skipping chunks
     with none: 12 free particles scattered over the array, in chunks of 5 (three chunks
@@ -270,6 +298,7 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
                                           np.asarray(getattr(one, name)), err_msg=name)
 
 
+@pytest.mark.slow
 def test_vmap_equals_loop():
     cfg = CFG.replace(mpm_duration=15.0)
     base = cfg.nominal()
@@ -288,6 +317,7 @@ def test_vmap_equals_loop():
     np.testing.assert_allclose(np.asarray(batched), single, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_jvp_and_grad_of_soft_measures_match_finite_differences():
     cfg = CFG.replace(mpm_duration=15.0)
     base = cfg.nominal()
@@ -316,6 +346,7 @@ def test_jvp_and_grad_of_soft_measures_match_finite_differences():
         np.testing.assert_allclose(g[k], jv, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, capsys):
     sets = [a for s in SMALL_SETS for a in ("--set", s)]
     full = tmp_path / "full.h5"
@@ -373,6 +404,7 @@ def test_presets_and_the_literal_table2_warning(capsys, tmp_path):
     assert "angle" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_float32_forward_mode_is_finite_and_agrees_with_float64():
     """Planetary masses overflow float32 in a quotient's JVP unless the step divides by the
     reciprocal; this guards it."""

@@ -1,10 +1,9 @@
 """Material constants and layer thicknesses as inputs of ``simulate`` (``properties=``): the
 many-parameter derivatives that reverse mode is offered for.
 
-Reduced grazing configuration of test_grazing, float64, 15 s of MPM (22 steps).
+Reduced grazing configuration of helpers.CFG, float64, 15 s of MPM (22 steps).
 """
 
-import dataclasses
 import math
 
 import equinox as eqx
@@ -12,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_grazing import CFG
+from helpers import CFG
 
 import inference as inf
 from jaxmpm import ConfigError
@@ -61,6 +60,7 @@ def _loss(target, checkpoints=None, forward_mode=False):
     return f
 
 
+@pytest.mark.slow
 def test_the_configurations_own_properties_reproduce_it():
     """With ``properties(cfg)`` the run (and its control run, now traced inside) is the
     configuration's own, to round-off."""
@@ -73,6 +73,7 @@ def test_the_configurations_own_properties_reproduce_it():
                                atol=1e-9)
 
 
+@pytest.mark.slow
 def test_float32_runs_take_properties_of_either_precision():
     """A float32 run (the default dtype) under strict promotion: its own properties, or
     float64 ones, give the configuration's start and model, to float32 round-off."""
@@ -113,8 +114,10 @@ def test_lithostatic_stress_and_masses_follow_the_layers():
     rows = jaxmpm.impact.patch_rows(cfg)
     soil_top = [r for r, (i, j, _) in enumerate(rows) if i == 2 and j == 0][0]
     sel = patch.row == soil_top
+    assert sel.sum() > 0
     np.testing.assert_allclose(depth(p1.x)[sel] - depth(p0.x)[sel], dt_ice, rtol=1e-9)
     ice = patch.material == jaxmpm.impact.material_names(cfg).index("ice")
+    assert ice.sum() > 0
     np.testing.assert_allclose(np.asarray(p1.mass)[:n][ice] / np.asarray(p0.mass)[:n][ice],
                                1.3 * ((SI["mars_radius"] - depth(p1.x)[ice])
                                       / (SI["mars_radius"] - depth(p0.x)[ice])) ** 2, rtol=1e-12)
@@ -133,6 +136,7 @@ def test_lithostatic_stress_and_masses_follow_the_layers():
     np.testing.assert_allclose(np.einsum("pi,pij,pj->p", nhat, sig, nhat), sv, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_gradient_over_properties_matches_central_differences(target):
     """d loss / d (E, rho, two thicknesses, cohesion, friction) in reverse mode with "sqrt"
     checkpointing against central differences, float64."""
@@ -156,6 +160,7 @@ def test_gradient_over_properties_matches_central_differences(target):
     np.testing.assert_allclose(g, fd2, rtol=5e-5, err_msg=str(NAMES))
 
 
+@pytest.mark.slow
 def test_forward_and_reverse_agree_over_properties(target):
     """jacfwd (forward_mode: the fused forward rule hands the model's tangents to JAX's own
     rule) equals grad, with and without checkpointing."""
@@ -206,6 +211,7 @@ def test_traced_thicknesses_are_checked_in_the_run():
         jax.block_until_ready(f(eqx.tree_at(lambda q: q.layers, BASE, BASE.layers.at[0].set(0.0))))
 
 
+@pytest.mark.slow
 def test_fit_properties_recovers_a_layer_thickness(tmp_path, capsys):
     """A synthetic trench made with the topsoil 30 % thicker: the fit, from the
     configuration's thickness, recovers it within 1 % (measured: 0.3 %, best of 24 Adam

@@ -98,7 +98,7 @@ def initial(params: ImpactParams, cfg, adjoint=None,
     v_site = a.entry_v @ axes.T
     r_i = impactor_radius(params.mass, params.density)
     unit = jnp.asarray(unit_ball(cfg.impactor_particles))
-    xi = centre + r_i * unit
+    xi = centre[None] + r_i * unit
     n_i = cfg.impactor_particles
     mat_i = impactor_materials(cfg)
     # the cores are denser: particle masses follow the material densities, scaled so that
@@ -148,7 +148,7 @@ def coupled_step(model: MPM, c: Coupled) -> Coupled:
     xk, vk = kdk(model.body_force, p.x, p.v, model.dt)
     x = jnp.where(free[:, None], xk, new.particles.x)
     v = jnp.where(free[:, None], vk, new.particles.v)
-    rc = x + jnp.asarray([0.0, 0.0, R], x.dtype)  # from the planet centre
+    rc = x + jnp.asarray([0.0, 0.0, R], x.dtype)[None]  # from the planet centre
     landed = (c.phase == LANDED) | (free & (jnp.sum(rc * rc, -1) < R * R))
     v = jnp.where(landed[:, None], 0.0, v)
     phase = jnp.where(landed, LANDED, jnp.where(model.grid.contains(x), ON_GRID, FREE))

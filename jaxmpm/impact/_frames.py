@@ -26,11 +26,13 @@ def site_axes(latitude, longitude, azimuth):
 
 def to_planet(x, axes, R):
     """Site-frame positions -> planet-centred."""
-    return (x + jnp.asarray([0.0, 0.0, R], x.dtype)) @ axes.astype(x.dtype)
+    centre = jnp.broadcast_to(jnp.asarray([0.0, 0.0, R], x.dtype), x.shape)
+    return (x + centre) @ axes.astype(x.dtype)
 
 
 def to_site(r, axes, R):
-    return r @ axes.T.astype(r.dtype) - jnp.asarray([0.0, 0.0, R], r.dtype)
+    x = r @ axes.T.astype(r.dtype)
+    return x - jnp.broadcast_to(jnp.asarray([0.0, 0.0, R], r.dtype), x.shape)
 
 
 def surface_point(s, w, r, R):

@@ -101,7 +101,7 @@ def lithostatic(depth, n, rho, thickness, nu, xp=np):
         sv = sv - rho[i] * g * xp.clip(depth - top, 0.0, thickness[i])
         top = top + thickness[i]
     sh = nu / (1 - nu) * sv
-    sig = sh[:, None, None] * (xp.eye(3, dtype=n.dtype) - n[:, :, None] * n[:, None, :]) + \
+    sig = sh[:, None, None] * (xp.eye(3, dtype=n.dtype)[None] - n[:, :, None] * n[:, None, :]) + \
         sv[:, None, None] * n[:, :, None] * n[:, None, :]
     return xp.stack([sig[:, 0, 0], sig[:, 1, 1], sig[:, 2, 2], sig[:, 1, 2], sig[:, 2, 0],
                      sig[:, 0, 1]], -1)

@@ -32,7 +32,7 @@ def _surface_coordinates(x, n_patch):
     float64 when it is enabled."""
     R = SI["mars_radius"]
     xp = x[:n_patch].astype(jnp.float64) if jax.config.jax_enable_x64 else x[:n_patch]
-    r = xp + jnp.asarray([0.0, 0.0, R], xp.dtype)
+    r = xp + jnp.asarray([0.0, 0.0, R], xp.dtype)[None]
     rn = jnp.linalg.norm(r, axis=-1)
     s = R * jnp.arctan2(r[:, 0], r[:, 2])
     w = R * jnp.arcsin(jnp.clip(r[:, 1] / rn, -1, 1))
