@@ -44,10 +44,10 @@ def one(spacing: float, dtype: str) -> dict:
     final = jax.block_until_ready(run(start.coupled))
     rec["mpm_s"] = round(time.perf_counter() - t, 2)
     t = time.perf_counter()
-    gz.control_surface(cfg)
+    control = jaxmpm.control_run(cfg)
     rec["control_run_s"] = round(time.perf_counter() - t, 2)
     t = time.perf_counter()
-    tr = jax.block_until_ready(eqx.filter_jit(jaxmpm.outcome.trench)(cfg, final, start.n_patch))
+    tr = jax.block_until_ready(eqx.filter_jit(jaxmpm.outcome.trench)(cfg, final, start.n_patch, control))
     ej = jax.block_until_ready(eqx.filter_jit(jaxmpm.outcome.ejecta)(cfg, start, final, jaxmpm.impact.gravity_for(cfg)))
     rec["trench_and_flight_s"] = round(time.perf_counter() - t, 2)
     rec.update(particles=n, grid_cells=list(model.grid.cells), mpm_steps=steps,
@@ -67,6 +67,9 @@ def main():
     ap.add_argument("--dtype", default="float32", choices=("float32", "float64"))
     ap.add_argument("--one", type=float, default=0.0, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the approach and the orbits need float64
     if args.one:
         print(json.dumps(one(args.one, args.dtype)), flush=True)
         return

@@ -90,7 +90,7 @@ def derivatives(spacing: float, repeats: int, reverse=("sqrt",)) -> list[dict]:
     value = jax.jit(objective(target, cfg, setup.params, tf))
     fwd = jax.jit(jax.value_and_grad(objective(target, cfg, setup.params, tf, mode="forward")))
     revs = [jax.jit(jax.value_and_grad(objective(
-        target, cfg.replace(checkpoints=c), setup.params, tf, mode="reverse")))
+        target, cfg, setup.params, tf, mode=jaxmpm.ReverseMode(c))))
         for c in reverse]
     n = len(jaxmpm.impact.patch(cfg).x) + cfg.impactor_particles
     rows = []
@@ -128,14 +128,17 @@ def properties(spacing: float, repeats: int) -> list[dict]:
     import jaxmpm
 
     setup = S.get("grazing-mars").build(spacing=spacing)
-    cfg = setup.cfg.replace(checkpoints="sqrt")
+    cfg = setup.cfg
     target = inf.named("valles+phobos-deimos")
     props = jaxmpm.properties(cfg)
 
     def loss(q):
-        return inf.loss(jaxmpm.simulate(setup.params, cfg, properties=q), cfg, target)
+        return inf.loss(jaxmpm.simulate(setup.params, cfg, mode=jaxmpm.ReverseMode("sqrt"),
+                                         properties=q), cfg, target)
 
-    plain = jax.jit(lambda q: inf.loss(jaxmpm.simulate(setup.params, cfg), cfg, target))
+    control = jaxmpm.control_run(cfg)
+    plain = jax.jit(lambda q: inf.loss(jaxmpm.simulate(setup.params, cfg, control=control), cfg,
+                                       target))
     value = jax.jit(loss)
     grad = jax.jit(jax.value_and_grad(loss))
     (t0, m0), (t1, m1), (t2, m2) = _interleaved((plain, value, grad), props, repeats=repeats)
@@ -158,7 +161,6 @@ def properties(spacing: float, repeats: int) -> list[dict]:
 
 
 def steps(spacing: float, k: int = 20, into: int = 300) -> list[dict]:
-    import dataclasses
 
     import equinox as eqx
     import jax
@@ -231,8 +233,7 @@ def compile_times(spacing: float, duration: float) -> list[dict]:
     for rnd in (1, 2):
         for name, mode, grad in (("loss", "forward", False), ("forward mode", "forward", True),
                                  ("reverse mode", "reverse", True)):
-            c = cfg.replace(checkpoints="sqrt") if mode == "reverse" else cfg
-            f = objective(target, c, setup.params, tf, mode=mode)
+            f = objective(target, cfg, setup.params, tf, mode=mode)
             f = jax.jit(jax.value_and_grad(f) if grad else f)
             t0 = time.perf_counter()
             traced = f.trace(u)
@@ -311,6 +312,9 @@ def main():
     ap.add_argument("--chunk", default="1", help=argparse.SUPPRESS)
     ap.add_argument("--out")
     args = ap.parse_args()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the approach and the orbits need float64
     if args.child_ensemble:
         chunk = None if args.chunk == "vmap" else int(args.chunk)
         print(json.dumps(ensemble(args.spacing, args.members, chunk)))

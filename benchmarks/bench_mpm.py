@@ -113,14 +113,14 @@ def bench_derivatives(bc, n, steps, repeats, checkpoints):
 
     model, state = build(bc, n, checks=False, sort=True)
 
-    def loss(params, ck, vjp="autodiff"):
+    def loss(params, ck, rule=jaxmpm.mpm.Autodiff()):
         E, nu, vscale = params
         m = eqx.tree_at(lambda q: (q.materials.youngs_modulus, q.materials.poissons_ratio),
                         model, (E[None], nu[None]))
-        m = dataclasses.replace(m, vjp=vjp)
+        m = dataclasses.replace(m, rule=rule)
         s = eqx.tree_at(lambda q: q.particles.v, state, state.particles.v * vscale)
         fin = jaxmpm.repeated(lambda c: jaxmpm.step(m, c), steps, checkpoints=ck,
-                              light_step=vjp == "fused")(s)
+                              light_step=isinstance(rule, jaxmpm.mpm.FusedAdjoint))(s)
         x = fin.particles.x
         xc = x - jnp.mean(x, axis=0)
         return jnp.mean(jnp.sum(xc * xc, axis=-1))
@@ -128,7 +128,7 @@ def bench_derivatives(bc, n, steps, repeats, checkpoints):
     p0 = jnp.asarray([bc.E_YOUNG, bc.NU, 1.0], jnp.float32)
     fwd = jax.jit(lambda p: loss(p, None))
     rev = jax.jit(jax.grad(lambda p: loss(p, checkpoints)))
-    adj = jax.jit(jax.grad(lambda p: loss(p, checkpoints, "fused")))
+    adj = jax.jit(jax.grad(lambda p: loss(p, checkpoints, jaxmpm.mpm.FusedAdjoint())))
     jvp3 = jax.jit(lambda p: jax.jacfwd(lambda q: loss(q, None))(p))
     out = {}
     for name, fn in (("forward", fwd), ("grad_reverse", rev), ("grad_reverse_adjoint", adj),
@@ -176,6 +176,9 @@ def main():
     ap.add_argument("--crosscheck", default="",
                     help="Taichi --dump file (npz): compare final positions after --steps")
     args = ap.parse_args()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the approach and the orbits need float64
     bc = load_problem(args.ref_dir)
     info = bc.machine_info()
     for n in args.n:

@@ -27,6 +27,9 @@ def main():
     ap.add_argument("--rtol", type=float, default=1e-10)
     ap.add_argument("--no-j2", action="store_true")
     args = ap.parse_args()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the approach and the orbits need float64
 
     import jax
 

@@ -23,6 +23,9 @@ def main():
     ap.add_argument("--spacing", type=float, default=36e3)
     ap.add_argument("--out")
     args = ap.parse_args()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the approach and the orbits need float64
 
     import jax
     import jax.numpy as jnp
