@@ -3,7 +3,7 @@ uncertainty, and sharded ensembles.
 
 Built on jaxmpm's public API (``simulate``, ``GrazingConfig``, ``orbits``) and on the
 grazing module's trench bins, patch and property tables (``patch``, ``material_names``,
-``Properties``, ``check_properties``).  See the README, "Inference".
+``Properties``, ``check_properties``).  See docs/inference.md.
 """
 
 from .ensemble import ensemble, grid, isotropic_angles, random, sharded_map, summary

@@ -151,7 +151,7 @@ def iterate(vg, update, opt, u0, steps, tol, physical, grad_physical, writer, ba
                 tried = f", the step halved {HALVINGS} times" if last is not None else ""
                 warnings.warn(
                     f"{label}: the loss or its gradient is not finite at iteration {it + 1} "
-                    f"({where}{tried}): the simulation fails there (run grazing.simulate at "
+                    f"({where}{tried}): the simulation fails there (run jaxmpm.simulate at "
                     "these values to see why); this start stops at its best iteration",
                     RuntimeWarning, stacklevel=3)
                 break

@@ -243,7 +243,7 @@ def fit(target: Target, cfg: jaxmpm.GrazingConfig, starts, *, base: jaxmpm.Impac
             bounded memory), or a :class:`jaxmpm.ForwardMode` / :class:`jaxmpm.ReverseMode`.
         free: the parameters fitted (a subset of ``("angle", "speed", "mass")``); the
             others keep each start's values.
-        out: HDF5 path written as the fit goes (see the README, "Fit files").
+        out: HDF5 path written as the fit goes (see docs/file-format.md).
     """
     if optimizer not in OPTIMIZERS:
         raise ConfigError(f"optimizer = {optimizer!r} is invalid: must be one of {OPTIMIZERS}")

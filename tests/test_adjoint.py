@@ -1,4 +1,4 @@
-"""The hand-written adjoint of the MPM step (``MPM(rule=jaxmpm.mpm.FusedAdjoint())``, jaxmpm.adjoint) gives the
+"""The hand-written adjoint of the MPM step (``MPM(rule=jaxmpm.mpm.FusedAdjoint())``, jaxmpm.mpm.rules) gives the
 same gradient as JAX's own reverse mode through the same step.
 
 The state is the reduced grazing impact a few steps after contact (impactor in the patch,

@@ -1,4 +1,4 @@
-"""The fused forward-mode rule of the MPM step (``MPM(rule=jaxmpm.mpm.FusedForward())``, jaxmpm.forward) gives
+"""The fused forward-mode rule of the MPM step (``MPM(rule=jaxmpm.mpm.FusedForward())``, jaxmpm.mpm.rules) gives
 the same derivative as JAX's own forward mode through the same step.
 
 The state is the reduced grazing impact a few steps after contact (impactor in the patch,

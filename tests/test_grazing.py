@@ -167,7 +167,7 @@ def test_obliquity_trend():
     var_across) of the trench map; the crater spans 3-5 bins of 60 km at this resolution,
     so the ratio of a round crater is known to about +-20% (measured: 0.93 at 90 deg, 2.29
     at 10 deg, 1.95 at 30 deg).  With strength (Drucker-Prager); the linear-elastic model
-    alone rings instead of excavating and fails this check (README, "Grazing impact").
+    alone rings instead of excavating and fails this check (docs/physics.md).
     The crater volume follows the vertical velocity component: larger at 90 deg."""
     angles = np.radians([10.0, 90.0])
     base = CFG.nominal()

@@ -17,7 +17,7 @@ import pytest
 from helpers import CFG, SMALL_SETS, datasets_without_units
 
 import inference as inf
-from inference.fit import _optimizer
+from inference._optimise import optimizer_for
 from jaxmpm import ConfigError, orbits
 import jaxmpm
 from jaxmpm.gravity.capture import capture_weight
@@ -258,7 +258,7 @@ def test_lbfgs_and_nonfinite_guard(short_target, tmp_path):
     assert np.all(np.diff(loss) < 0), loss  # the Armijo line search only accepts decreases
     assert loss[-1] < 0.5 * loss[0], loss
     # apply_if_finite: a NaN gradient leaves the parameters where they are
-    opt = _optimizer("adam", 0.1, 1.0, 10)
+    opt = optimizer_for("adam", 0.1, 1.0, 10)
     u = jnp.ones(3)
     with jax.numpy_dtype_promotion("standard"):  # optax's counters (see inference.fit)
         state = opt.init(u)
@@ -275,7 +275,7 @@ def test_a_step_into_a_failing_region_is_halved_back_then_the_start_stops():
     from inference.fit import HALVINGS, _compiled, _iterate
 
     f = lambda u: jnp.where(u[0] < 1.5, (u[0] - 3.0) ** 2, jnp.nan)  # noqa: E731
-    opt = _optimizer("adam", 1.0, 10.0, 20)
+    opt = optimizer_for("adam", 1.0, 10.0, 20)
     vg, update = _compiled(f, opt, "adam")
     with pytest.warns(RuntimeWarning, match=f"not finite at iteration .* halved {HALVINGS} times"):
         rows, best = _iterate(
@@ -593,7 +593,7 @@ def test_long_cli_jobs_end_in_one_line_when_interrupted_or_failing(capsys):
 
 @pytest.mark.slow
 def test_multihost_example_runs_in_two_processes(tmp_path):
-    """The jax.distributed example (README, "Ensembles"): two local processes, one CPU
+    """The jax.distributed example (docs/inference.md): two local processes, one CPU
     device each, gloo collectives; process 0 writes the gathered ensemble."""
     import socket
 

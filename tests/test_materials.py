@@ -1,4 +1,4 @@
-"""The material contract of ``jaxmpm.materials`` (isotropic linear elasticity, Voigt form)."""
+"""The material contract of ``jaxmpm.mpm.constitutive`` (isotropic linear elasticity, Voigt form)."""
 
 import math
 

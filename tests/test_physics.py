@@ -1,7 +1,7 @@
 """Validation against physics: Sulsky's disks, Hertz contact of 3D balls, a vibrating bar.
 
 Numbers in the tolerances were measured with jaxmpm at the stated resolution (see the
-notes in README.md, "Validation"); each bound sits just above the measurement with the
+notes in docs/physics.md, "Validation"); each bound sits just above the measurement with the
 margin said, and each case also checks that the error falls as the resolution rises.
 """
 

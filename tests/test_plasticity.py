@@ -1,4 +1,4 @@
-"""Drucker-Prager strength with a von Mises cap and a tension cut-off (jaxmpm.plasticity).
+"""Drucker-Prager strength with a von Mises cap and a tension cut-off (jaxmpm.mpm.ElasticPlastic).
 
 Constitutive checks are exact (a material-point driver against the closed-form elastic-
 perfectly-plastic response); the MPM checks are conservation statements: plastic work can

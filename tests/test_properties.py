@@ -166,7 +166,7 @@ def test_forward_and_reverse_agree_over_properties(target):
     rule) equals grad, with and without checkpointing."""
     rev = np.asarray(jax.jit(jax.grad(_loss(target, "sqrt")))(F0))
     plain = np.asarray(jax.jit(jax.grad(_loss(target)))(F0))
-    fwd = np.asarray(jax.jit(jax.jacfwd(_loss(target, mode=jaxmpm.ForwardMode())))(F0))
+    fwd = np.asarray(jax.jit(jax.jacfwd(_loss(target, forward_mode=True)))(F0))
     np.testing.assert_allclose(plain, rev, rtol=1e-12)
     np.testing.assert_allclose(fwd, rev, rtol=1e-10)
 

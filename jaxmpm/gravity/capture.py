@@ -117,7 +117,7 @@ def fragments(r, v, mass, linking_length: float, mu=SI["mars_gm"], min_count: in
 
 def moon_table(frags: list[Fragment], max_rows: int = 10) -> str:
     """A text table of fragments with Phobos and Deimos beside them."""
-    from .constants import MOONS
+    from ..constants import MOONS
 
     rows = [f"{'body':<12}{'count':>7}{'mass [kg]':>12}{'a [km]':>11}{'e':>8}{'i [deg]':>9}"
             f"{'a_eq [km]':>11}{'q [km]':>10}"]

@@ -17,7 +17,7 @@ MATERIALS = {
 }
 LAYERS = ("topsoil", "ice", "soil")
 
-#: Strength (:class:`jaxmpm.plasticity.DruckerPrager`): cohesion c [Pa], friction mu =
+#: Strength (:class:`jaxmpm.mpm.DruckerPrager`): cohesion c [Pa], friction mu =
 #: tan(phi), von Mises cap Y_max [Pa], tensile strength T [Pa].  Regolith and soil from
 #: docs/reference.md (Viking: c 0.2-10 kPa, phi 27-39 deg; megaregolith phi 30-40 deg);
 #: ice, basalt and iron are the damaged-material values of impact codes (Collins, Melosh &

@@ -1,6 +1,6 @@
 """HDF5 run files: written as the run goes, schema versioned, SI units on every dataset.
 
-Schema version 1 (documented in README.md, "Output files"):
+Schema version 1 (documented in docs/file-format.md):
 
     /                     attrs: schema_version, jaxmpm_version, scenario, status
                           ("running" | "complete" | "interrupted" | "failed: ..."),
