@@ -129,7 +129,8 @@ def test_fused_vjp_is_musl_and_reverse_only(case):
     model, fused, state, on, _ = case
     with pytest.raises(ValueError, match="FusedAdjoint"):
         dataclasses.replace(model, rule=jaxmpm.mpm.FusedAdjoint(), scheme="usf")
-    with pytest.raises(ValueError, match="rule"):
+    # refused by MPM's own check, or first by the annotation check the test run turns on
+    with pytest.raises((ValueError, TypeError), match="rule"):
         dataclasses.replace(model, rule="fused")
     x0 = field_primals(state)
     with pytest.raises(TypeError, match="custom_vjp"):

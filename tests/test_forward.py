@@ -100,7 +100,8 @@ def test_fused_rule_is_musl_only():
     model = jaxmpm.impact.model_for(CFG)
     with pytest.raises(ValueError, match="FusedForward"):
         dataclasses.replace(model, rule=jaxmpm.mpm.FusedForward(), scheme="usf")
-    with pytest.raises(ValueError, match="rule"):
+    # refused by MPM's own check, or first by the annotation check the test run turns on
+    with pytest.raises((ValueError, TypeError), match="rule"):
         dataclasses.replace(model, rule="reverse")
 
 

@@ -272,13 +272,13 @@ def test_a_step_into_a_failing_region_is_halved_back_then_the_start_stops():
     fit.HALVINGS halvings in a row the start stops with a warning, its best iteration
     standing.  Here the loss (u - 3)^2 is NaN from u = 1.5 on, and Adam (step ~1) walks
     into it."""
-    from inference.fit import HALVINGS, _compiled, _iterate
+    from inference._optimise import HALVINGS, compiled, iterate
 
     f = lambda u: jnp.where(u[0] < 1.5, (u[0] - 3.0) ** 2, jnp.nan)  # noqa: E731
     opt = optimizer_for("adam", 1.0, 10.0, 20)
-    vg, update = _compiled(f, opt, "adam")
+    vg, update = compiled(f, opt, "adam")
     with pytest.warns(RuntimeWarning, match=f"not finite at iteration .* halved {HALVINGS} times"):
-        rows, best = _iterate(
+        rows, best = iterate(
             vg, update, opt, np.zeros(1), 20, 0.0, np.asarray, lambda u, g: np.asarray(g),
             None, None, lambda v, x: {"loss": f"{v:.3g}"})
     x, loss = rows["x"][:, 0], rows["loss"]
@@ -292,7 +292,7 @@ def test_a_step_into_a_failing_region_is_halved_back_then_the_start_stops():
     assert best[0] == loss[finite].min() and best[1][0] == x[finite][np.argmin(loss[finite])]
     # NaN at the start: nothing to go back to
     with pytest.warns(RuntimeWarning, match="iteration 1"):
-        rows, best = _iterate(
+        rows, best = iterate(
             vg, update, opt, np.full(1, 2.0), 20, 0.0, np.asarray, lambda u, g: np.asarray(g),
             None, None, lambda v, x: {})
     assert len(rows["loss"]) == 1 and best[1] is None

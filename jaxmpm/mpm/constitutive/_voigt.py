@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 #: Voigt components kept per dimension, as indices into the 6-vector.
 VOIGT = {2: (0, 1, 5), 3: (0, 1, 2, 3, 4, 5)}
@@ -69,7 +69,7 @@ def strain_to_voigt(e: Float[Array, "... dim dim"]) -> Float[Array, "... v"]:
     )
 
 
-def von_mises(stress: Float[Array, "n v"]) -> Float[Array, " n"]:
+def von_mises(stress: Float[ArrayLike, "*n v"]) -> Float[Array, "*n"]:
     """Equivalent stress ``q = sqrt(3 J2)`` [Pa] of Voigt stresses (NumPy or JAX arrays; in
     2D over the in-plane components)."""
     nn = 3 if stress.shape[-1] == 6 else 2
