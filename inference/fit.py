@@ -127,7 +127,7 @@ def residual_fn(target: Target, cfg: jaxmpm.GrazingConfig, base: jaxmpm.ImpactPa
 
 
 def objective(target, cfg, base, transform: Transform, weights: Weights = Weights(),
-              mode: str = "forward", free=(True, True, True)):
+              mode="forward", free=(True, True, True)):
     """``u -> loss`` with a ``custom_vjp`` that returns the gradient computed in ``mode``
     (see the module doc); jit it once.  ``free`` masks the parameters that are fitted: the
     others get a zero gradient, so that neither Adam nor L-BFGS moves them."""

@@ -112,7 +112,7 @@ class Outcome(NamedTuple):
     entry_time: Array
 
 
-def mpm_phase(cfg: GrazingConfig, start: Start, mode: AbstractMode = ReverseMode(),
+def mpm_phase(cfg: GrazingConfig, start: Start | Coupled, mode: AbstractMode = ReverseMode(),
               properties: Properties | None = None, steps: int | None = None):
     """``steps`` (default all) coupled steps of the MPM phase from ``start``: the final
     state and the budget per step."""

@@ -89,7 +89,8 @@ def _check_options(checks):
 
 
 def cmd_fit(args) -> int:
-    from inference.fit import MODES, NAMES, OPTIMIZERS, UNITS, fit, perturbed_starts
+    from inference._optimise import NAMES, UNITS
+    from inference.fit import MODES, OPTIMIZERS, fit, perturbed_starts
     from jaxmpm import scenarios
     from jaxmpm.io import check_writable
 
