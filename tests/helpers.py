@@ -265,3 +265,58 @@ def assert_fields_close(a, b, rtol=1e-10):
         scale = max(np.max(np.abs(y)), 1e-300)
         err = np.max(np.abs(x - y)) / scale
         assert err < rtol, f"{name}: relative error {err:.2e}"
+
+
+def read_xdmf_with_vtk(path) -> list[tuple[float, np.ndarray, dict[str, np.ndarray]]]:
+    """Every frame of an XDMF file as VTK's XDMF reader (the one ParaView uses) sees it:
+    its time, the points (n x 3) and the point fields by name."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
+    from vtkmodules.vtkIOXdmf2 import vtkXdmfReader
+
+    reader = vtkXdmfReader()
+    reader.SetFileName(str(path))
+    reader.UpdateInformation()
+    times = reader.GetOutputInformation(0).Get(vtkStreamingDemandDrivenPipeline.TIME_STEPS())
+    frames = []
+    for t in times or ():
+        reader.UpdateTimeStep(t)
+        out = reader.GetOutputDataObject(0)
+        if out.IsA("vtkMultiBlockDataSet"):
+            out = out.GetBlock(0)
+        pd = out.GetPointData()
+        fields = {
+            pd.GetArrayName(i): vtk_to_numpy(pd.GetArray(i)) for i in range(pd.GetNumberOfArrays())
+        }
+        frames.append((float(t), vtk_to_numpy(out.GetPoints().GetData()), fields))
+    return frames
+
+
+def assert_sidecar_matches(path) -> int:
+    """The XDMF sidecar of run file ``path``, read by VTK, holds every snapshot of the file
+    and nothing else: times, positions and every field, exactly.  Returns the frames."""
+    import h5py
+
+    from jaxmpm.io._xdmf import VOIGT_LABELS, sidecar_path
+
+    frames = read_xdmf_with_vtk(sidecar_path(path))
+    with h5py.File(path, "r") as f:
+        snap, part = f["snapshots"], f["particles"]
+        assert len(frames) == snap["time"].shape[0]
+        for k, (t, points, fields) in enumerate(frames):
+            assert t == snap["time"][k]
+            x = snap["x"][k]
+            np.testing.assert_array_equal(points[:, : x.shape[1]], x)
+            np.testing.assert_array_equal(points[:, x.shape[1] :], 0.0)
+            stress = snap["stress"][k]
+            for c, name in enumerate(VOIGT_LABELS[stress.shape[1]]):
+                np.testing.assert_array_equal(fields[f"stress_{name}"], stress[:, c])
+            v = snap["v"][k]
+            got = fields["v"] if "v" in fields else np.stack([fields["v_x"], fields["v_y"]], -1)
+            np.testing.assert_array_equal(got, v)
+            for name in ("energy", "damage", "phase", "volume"):
+                if name in snap:
+                    np.testing.assert_array_equal(fields[name], snap[name][k])
+            for name in ("mass", "material", "body"):
+                np.testing.assert_array_equal(fields[name], part[name][()])
+    return len(frames)

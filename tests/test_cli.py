@@ -12,7 +12,11 @@ from functools import partial
 import h5py
 import numpy as np
 import pytest
-from helpers import assert_draws_into_the_callers_axes, datasets_without_units
+from helpers import (
+    assert_draws_into_the_callers_axes,
+    assert_sidecar_matches,
+    datasets_without_units,
+)
 
 import jaxmpm
 import jaxmpm.driver
@@ -411,3 +415,4 @@ def test_interrupted_run_keeps_the_first_chunk(tmp_path, capsys, monkeypatch, ru
         np.testing.assert_array_equal(f["snapshots/step"][:], [0, every])
         for name in ("time", "x", "v", "stress", "volume"):
             np.testing.assert_array_equal(f[f"snapshots/{name}"][:], full[f"snapshots/{name}"][:2])
+    assert assert_sidecar_matches(out) == 2  # the sidecar names the frames on disk, no more

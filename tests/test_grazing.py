@@ -14,7 +14,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import CFG, SMALL_SETS, assert_draws_into_the_callers_axes, datasets_without_units
+import xarray as xr
+from helpers import (
+    CFG,
+    SMALL_SETS,
+    assert_draws_into_the_callers_axes,
+    assert_sidecar_matches,
+    datasets_without_units,
+)
 
 import jaxmpm
 import jaxmpm.errors
@@ -437,6 +444,12 @@ def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, 
         ca, cb = jaxmpm.io.latest_checkpoint(a), jaxmpm.io.latest_checkpoint(b)
         for key in ("x", "stress", "energy", "phase"):
             assert np.array_equal(ca[key][()], cb[key][()]), key
+    # the sidecars: every snapshot of each file (the resumed one's rewound and rewritten)
+    assert assert_sidecar_matches(full) == assert_sidecar_matches(part) > 2
+    tree = xr.open_datatree(part, engine="h5netcdf", phony_dims="access")
+    assert tree["budget"]["melted_mass"].dims == ("time", "material_name")
+    assert tree["snapshots"]["phase"].dims == ("time", "particle")
+    assert tree["particles"]["x0"].dims == ("particle", "axis")
     run = jaxmpm.io.load(full)  # the typed result: the outcome, and the exact checkpoint
     assert run.kind == "grazing" and "trench" in run.outcome and run.units["angle"] == "deg"
     assert run.checkpoint()["x"].shape == run.snapshots["x"].shape[1:]

@@ -23,13 +23,19 @@ Schema version 1 (documented in docs/file-format.md):
 from __future__ import annotations
 
 import json
+import logging
+import os
 from typing import Any
 
 import numpy as np
 
 from ..errors import ConfigError
 from ._base import FileWriter
+from ._dims import PARTICLE_DIMS, SERIES_DIMS, label
 from ._read import CHECKPOINT_SLOTS, latest_checkpoint
+from ._xdmf import sidecar_path, write_sidecar
+
+log = logging.getLogger(__name__)
 
 FRAGMENT_ELEMENTS = (
     ("a", "m"),
@@ -82,6 +88,25 @@ class _RunFile(FileWriter):
             cfg.attrs[k] = v
         cfg.attrs["config_json"] = json.dumps(config, sort_keys=True)
         cfg.attrs["units_json"] = json.dumps(config_units(scenario, config), sort_keys=True)
+        if os.path.lexists(sidecar_path(self.path)):  # the replaced run's
+            os.remove(sidecar_path(self.path))
+
+    def flush(self) -> None:
+        """Everything written so far to disk, then the XDMF sidecar if the snapshots have
+        changed since it was written (it never names a frame that is not on disk)."""
+        super().flush()
+        snap = self.f.get("snapshots/time")
+        frames = None if snap is None else snap.shape[0]
+        if frames is not None and frames != getattr(self, "_described", None):
+            try:
+                write_sidecar(self.f, self.path)
+            except OSError as e:  # the run goes on: the HDF5 file holds everything
+                log.warning("the XDMF sidecar of %s was not written: %s", self.path, e)
+            self._described = frames
+
+    def _label(self, group) -> None:
+        """Named dimensions (HDF5 dimension scales) on ``group``'s datasets, once."""
+        label(self.f, group, {**PARTICLE_DIMS, **SERIES_DIMS})
 
     def _fragments(self, parent, frags, linking_length: float) -> None:
         """``fragments/``: count, mass, centre-of-mass state and elements of each fragment."""
@@ -127,6 +152,7 @@ class RunWriter(_RunFile):
         self._data(part, "body", setup.body_id, "1")
         self._data(part, "mass", np.asarray(s.mass), _units_2d("kg", dim))
         f.create_group("bodies").attrs["names"] = list(setup.bodies)
+        self._label(part)
         self.diag = f.create_group("diagnostics")
         self.snap = f.create_group("snapshots")
         self.flush()
@@ -144,6 +170,7 @@ class RunWriter(_RunFile):
     def append_diagnostics(self, rows: dict[str, Any]) -> None:
         for k, v in rows.items():
             self._append(self.diag, k, v, _units_2d(self.DIAG_UNITS[k], self.dim))
+        self._label(self.diag)
 
     def append_snapshot(self, state, step: int) -> None:
         p = state.particles
@@ -158,6 +185,7 @@ class RunWriter(_RunFile):
             ("damage", p.damage[None], "1"),
         ):
             self._append(self.snap, name, value, unit)
+        self._label(self.snap)
 
     def progress(self, steps_done: int) -> None:
         self.f.attrs["steps_done"] = steps_done
@@ -265,6 +293,7 @@ class GrazingWriter(_RunFile):
         self._data(part, "mass", np.asarray(p.mass), "kg")
         self._data(part, "x0", np.asarray(p.x), "m")
         f.create_group("bodies").attrs["names"] = ["patch", "impactor"]
+        self._label(part)
         self._data(f, "site_axes", np.asarray(start.axes), "1")
         f.create_group("budget")
         f.create_group("snapshots")
@@ -273,6 +302,7 @@ class GrazingWriter(_RunFile):
     def append_chunk(self, rows, coupled, steps_done: int) -> None:
         for k, v in rows.items():
             self._append(self.f["budget"], k, v, self.BUDGET_UNITS[k])
+        self._label(self.f["budget"])
         self.snapshot(coupled)
         self.checkpoint(coupled, steps_done)
 
@@ -289,6 +319,7 @@ class GrazingWriter(_RunFile):
             ("damage", p.damage[None], "1"),
         ):
             self._append(snap, name, np.asarray(value), unit)
+        self._label(snap)
 
     def checkpoint(self, c, steps_done: int) -> None:
         """Write the resumable state (the whole coupled state, exactly) crash-safely: into
