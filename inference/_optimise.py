@@ -85,15 +85,18 @@ class FitWriter(FileWriter):
             d[-1] = v
         self.f.flush()
 
-    def close(self, x=None, loss=None, start=None):
+    def close(self, x=None, loss=None, start=None, trench=None):
         """Write ``/best`` (``x`` with its units, attrs ``loss`` and ``start`` if given) when
-        ``x`` is given, and close the file."""
+        ``x`` is given, with the model's trench there (``trench``: arrays in metres by name,
+        ``/best/trench/``), and close the file."""
         if x is not None:
             g = self.f.create_group("best")
             g.attrs["loss"] = loss
             if start is not None:
                 g.attrs["start"] = start
             g.create_dataset("x", data=np.asarray(x)).attrs["units"] = self.units
+            for k, v in (trench or {}).items():
+                g.create_dataset(f"trench/{k}", data=np.asarray(v)).attrs["units"] = "m"
         super().close()
 
 

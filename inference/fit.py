@@ -47,7 +47,7 @@ from ._optimise import (
     progress_bar,
     require_finite,
 )
-from .losses import Weights, outcome_residuals
+from .losses import Weights, outcome_residuals, profiles
 from .targets import Target
 
 SPEED_SCALE = 1e3
@@ -389,5 +389,30 @@ def fit(
         params=with_values(base, best[1]), loss=best[0], history=history, best_start=best[2]
     )
     if writer:
-        writer.close(as_vector(result.params), result.loss, result.best_start)
+        trench = best_trench(target, cfg, base, best[1]) if target.trench is not None else None
+        writer.close(as_vector(result.params), result.loss, result.best_start, trench)
     return result
+
+
+def best_trench(target: Target, cfg, base, x) -> dict[str, np.ndarray]:
+    """The model's trench at ``x`` (angle, speed, mass) as the trench loss sees it: its
+    soft profiles ``s``, ``width``, ``depth`` and its smooth depth map (``smooth_depth``
+    on ``s_centres`` x ``w_centres``), moved along the track as the residuals align them
+    with the target (area centroids together), in the target's frame [m]."""
+
+    control = jaxmpm.control_run(cfg)
+    trench = jax.jit(lambda x: jaxmpm.simulate(with_values(base, x), cfg, control=control).trench)(
+        jnp.asarray(x)
+    )
+    p = profiles(trench, cfg)
+    s, w = np.asarray(p.s, np.float64), np.asarray(p.width, np.float64)
+    centre = float(np.sum(s * w) / np.sum(w)) if np.sum(w) > 0 else 0.0
+    shift = target.trench.centroid() - centre
+    return {
+        "s": s + shift,
+        "width": w,
+        "depth": np.asarray(p.depth, np.float64),
+        "s_centres": np.asarray(trench.s_centres, np.float64) + shift,
+        "w_centres": np.asarray(trench.w_centres, np.float64),
+        "smooth_depth": np.asarray(trench.smooth_depth, np.float64),
+    }

@@ -607,6 +607,32 @@ def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
         assert f["slice/values0"].attrs["units"] == "m/s"  # the slice in speed and mass
         assert f["slice/values1"].attrs["units"] == "kg" and f["slice/loss"].attrs["units"] == "1"
     assert datasets_without_units(fit) == []
+    # the best trench against the target's, and the target run's own impact as the truth
+    assert os.path.getsize(tmp_path / "plots" / "fit_trench.png") > 1000
+    with h5py.File(fit) as f:
+        truth = f["target"].attrs["truth"]
+        np.testing.assert_allclose(truth[:2], [math.radians(10.0), 10e3])  # the run's
+        assert list(f["target"].attrs["truth_units"]) == ["rad", "m/s", "kg"]
+        best, target = f["best/trench"], f["target/trench"]
+        assert best["width"].shape == target["width"].shape == best["s"].shape
+        assert best["smooth_depth"].shape == (len(best["s_centres"]), len(best["w_centres"]))
+        assert np.max(best["depth"][()]) > 0 and np.max(target["depth"][()]) > 0
+        # aligned as the loss aligns them: the area centroids together
+        w, s = best["width"][()], best["s"][()]
+        np.testing.assert_allclose(
+            np.sum(s * w) / np.sum(w),
+            inf.losses.from_profiles(
+                inf.losses.Profiles(target["s"][()], target["width"][()], target["depth"][()], 1.0)
+            ).centroid(),
+            rtol=1e-6,
+        )
+        fig = jaxmpm.plot.fit_trench_figure(f)
+    ax, aw, ad = fig.axes[:3]
+    assert ax.get_aspect() == 1.0  # the map to scale
+    assert ax.get_ylabel() == "across track [km]" and "[km]" in ad.get_xlabel()
+    assert (aw.get_ylabel(), ad.get_ylabel()) == ("width [km]", "depth [km]")
+    assert ad.yaxis_inverted()  # deeper below
+    assert [t.get_text() for t in aw.get_legend().get_texts()] == ["target", "model (best)"]
     # the material side: the topsoil's thickness fitted to the same trench from 13 deg
     props = str(tmp_path / "props.h5")
     assert (

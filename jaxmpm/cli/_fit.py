@@ -96,6 +96,19 @@ def _target(name: str, scale: float, fit_cfg, out: str):
     )
 
 
+def _truth(path: str, scenario) -> list[float]:
+    """The impact (angle [rad], speed [m/s], mass [kg]) of the run file that is the
+    target."""
+    import json
+
+    from jaxmpm.io import read
+
+    with read(path, "TARGET") as f:
+        config = json.loads(f["config"].attrs["config_json"])
+    p = scenario.builder(scenario.config(config)).params
+    return [float(p.angle), float(p.speed), float(p.mass)]
+
+
 def _check_options(checks):
     for name, value, ok, valid in checks:
         if not ok:
@@ -149,6 +162,7 @@ def cmd_fit(args) -> int:
     check_writable(args.out, force=args.force)  # after the target: --out may name it
     p = setup.params
     x0 = np.asarray([float(p.angle), float(p.speed), float(p.mass)])
+    truth = _truth(args.target, scenario) if _run_file(args.target) else None
     starts = perturbed_starts(x0, args.starts, free=free)
 
     def job():
@@ -173,6 +187,9 @@ def cmd_fit(args) -> int:
         )
         with h5py.File(args.out, "a") as f:
             f.attrs["target_scale"] = args.target_scale
+            if truth is not None:  # what made the target run: a synthetic recovery's answer
+                f["target"].attrs["truth"] = truth
+                f["target"].attrs["truth_units"] = list(UNITS)
         a, v, m = (float(t) for t in (res.params.angle, res.params.speed, res.params.mass))
         print(
             f"best (start {res.best_start + 1}): loss {res.loss:.4g}; angle "
@@ -347,11 +364,16 @@ def plot(path, out_dir) -> list[str]:
         for ax, lab in zip(axs, ("loss", "angle [deg]", "speed [km/s]", "mass [kg]")):
             ax.set(xlabel="iteration", ylabel=lab)
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # whole iterations
-        if "best" in f:  # where the fit ended, on every parameter's path
-            best = f["best/x"][...]
-            for ax, v in zip(axs[1:], (np.degrees(best[0]), best[1] / 1e3, best[2])):
-                ax.axhline(v, color="0.4", ls=":", lw=1, label="best")
+        marks = [("best/x", "best", dict(color="0.4", ls=":"))]
+        marks.append(("target", "truth (the target run's)", dict(color="C2", ls="--")))
+        for key, name, style in marks:  # where the fit ended, and where it should
+            x = f[key].attrs.get("truth") if key == "target" and key in f else None
+            x = f[key][...] if key == "best/x" and key in f else x
+            if x is not None:
+                for ax, v in zip(axs[1:], (np.degrees(x[0]), x[1] / 1e3, x[2])):
+                    ax.axhline(v, lw=1, label=name, **style)
         axs[0].legend()
+        axs[1].legend(fontsize=8)
         fig.suptitle(f"fit to {f.attrs['target']}: loss and parameter paths")
         written.append(os.path.join(out_dir, "fit_paths.png"))
         fig.savefig(written[-1], dpi=110)
@@ -361,7 +383,13 @@ def plot(path, out_dir) -> list[str]:
             g = f["slice"]
             axes = tuple(("angle", "speed", "mass").index(n) for n in g.attrs["axes"])
             sl = Slice(axes, (g["values0"][...], g["values1"][...]), g["loss"][...], g["x"][...])
-            written.append(plot_slice(sl, os.path.join(out_dir, "fit_slice.png")))
+            truth = f["target"].attrs.get("truth") if "target" in f else None
+            written.append(plot_slice(sl, os.path.join(out_dir, "fit_slice.png"), truth))
+        if "best/trench" in f:
+            from jaxmpm.plot import fit_trench_figure
+
+            written.append(os.path.join(out_dir, "fit_trench.png"))
+            fit_trench_figure(f).savefig(written[-1], dpi=110)
     return written
 
 
