@@ -12,7 +12,7 @@ import nbformat as nbf
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
-SETUP = """import math, os, time
+SETUP_TEMPLATE = """import math, os, time
 import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
@@ -21,15 +21,24 @@ import matplotlib.pyplot as plt
 import jaxmpm
 
 SMALL = os.environ.get("JAXMPM_NOTEBOOK_SMALL") == "1"
-if SMALL:  # 600 patch particles, 40 s of MPM (what the test suite runs)
+if SMALL:  # 600 patch particles, DURATION s of MPM (what the test suite runs)
     cfg = jaxmpm.GrazingConfig().replace(length=600e3, width=300e3, spacing=30e3, impactor_particles=33,
                            layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)),
-                           mpm_duration=40.0, t_end=3000.0, height=400e3, zone_radius=60e3,
+                           mpm_duration=DURATION.0, t_end=3000.0, height=HEIGHTe3, zone_radius=60e3,
                            dtype="float64")
 else:  # the paper's scale: about 12,000 particles, 10 min of MPM, a Phobos month of orbits
     cfg = jaxmpm.GrazingConfig()
 control = jaxmpm.control_run(cfg)  # the impactor-free run the trench is measured against
 print("patch particles:", len(jaxmpm.impact.patch(cfg).x), " MPM steps:", jaxmpm.impact.n_steps(cfg))"""
+
+
+def setup(duration: int = 40, height: int = 400) -> str:
+    """The first code cell; its small configuration runs ``duration`` s of MPM under a grid
+    ``height`` km high (80 s under 150 km: long enough for debris to leave the grid)."""
+    return SETUP_TEMPLATE.replace("DURATION", str(duration)).replace("HEIGHT", str(height))
+
+
+SETUP = setup()
 
 EXPLORE = [
     (
@@ -42,7 +51,7 @@ topsoil / ice / soil patch (MPM, Drucker-Prager strength), and the free flight o
 (point mass + J2) to the end time, with classification. Set `JAXMPM_NOTEBOOK_SMALL=1` for a
 one-minute version.""",
     ),
-    ("code", SETUP),
+    ("code", setup(80, 150)),
     (
         "code",
         """params = jaxmpm.impact_params(math.radians(10.0), 10e3, cfg.nominal_mass)  # angle, speed, mass
@@ -107,15 +116,55 @@ from jaxmpm.gravity.capture import CAPTURED, fragments, moon_table
 e = out.ejecta
 print(f"captured {float(e.captured_mass):.3g} kg, escaped {float(e.escaped_mass):.3g} kg, "
       f"re-impacted {float(e.reimpacted_mass):.3g} kg, on the grid {float(e.grid_mass):.3g} kg")
-free = np.asarray(e.klass) >= 0
+# every particle that left the grid, by its fate: a_eq = h^2 / GM is positive on escaping
+# (hyperbolic) orbits too, where the semi-major axis is negative
+klass = np.asarray(e.klass)
 el = orbits.elements(e.r, e.v, jaxmpm.constants.SI["mars_gm"])
-fig, ax = plt.subplots(figsize=(6, 4))
-ax.scatter(np.asarray(el.a)[free] / 1e3, np.asarray(el.e)[free], s=5, c=np.asarray(e.klass)[free])
-ax.plot([9376, 23458], [0.0151, 0.0002], "r*", ms=12, label="Phobos, Deimos")
-ax.set(xlabel="a [km]", ylabel="e", xscale="log"); ax.legend(); plt.show()
+fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
+for k, name in enumerate(("captured", "re-impacted", "escaped")):
+    on = klass == k
+    ax.scatter(np.asarray(el.a_eq)[on] / 1e3, np.asarray(el.e)[on], s=6, label=f"{name} ({on.sum()})")
+ax.plot([9376, 23458], [0.0151, 0.0002], "k*", ms=12, label="Phobos, Deimos")
+ax.axvline(jaxmpm.constants.SI["mars_radius"] / 1e3, color="0.5", ls=":", label="Mars's radius")
+ax.set(xlabel="a_eq = h^2 / GM [km]", ylabel="eccentricity", xscale="log", yscale="log",
+       title="debris orbits at the end of the free flight"); ax.legend(fontsize=8); plt.show()
+print("debris drawn:", int(np.sum(klass >= 0)))
 cap = np.asarray(e.klass) == CAPTURED
 mass = np.asarray(out.final.state.particles.mass)
 print(moon_table(fragments(np.asarray(e.r)[cap], np.asarray(e.v)[cap], mass[cap], cfg.discretisation.spacing)))""",
+    ),
+]
+
+LOADER = [
+    (
+        "md",
+        """## The same impact as a run file
+`jaxmpm run grazing-mars` writes a run as it goes (HDF5, crash-safe, resumable), with an XDMF
+sidecar for ParaView (`paraview run.xdmf`) and named dimensions for xarray.
+`jaxmpm.io.load` reads it back as one typed result: configuration with units, provenance,
+the budget, the snapshots and the outcome. Here, the patch in a section along the track at
+each snapshot.""",
+    ),
+    (
+        "code",
+        """from jaxmpm.cli import main
+small = ["length=600e3", "width=300e3", "spacing=30e3", "impactor_particles=33", "mpm_duration=80",
+         "t_end=3000", "height=150e3", "zone_radius=60e3", "dtype=float64", "topsoil_thickness=10e3",
+         "ice_thickness=10e3", "soil_thickness=20e3", "frames=3"]
+sets = [a for kv in (small if SMALL else []) for a in ("--set", kv)]
+assert main(["run", "grazing-mars", "--out", "run.h5", "--force", "--quiet", *sets]) == 0
+run = jaxmpm.io.load("run.h5")
+print(run.status, "|", run.frames, "snapshots |", run.provenance["jax_version"], run.provenance["backend"])
+print({k: f"{v} {run.units.get(k, '')}".strip() for k, v in run.config.items() if k in ("angle", "speed", "spacing")})
+x, phase, t = run.snapshots["x"], run.snapshots["phase"], run.snapshots["time"]
+mid = np.abs(run.particles["x0"][:, 1]) < 0.5 * run.config["spacing"]  # a section along the track
+fig, axs = plt.subplots(run.frames, 1, figsize=(10, 2.2 * run.frames), sharex=True, layout="constrained")
+for k, ax in enumerate(axs):
+    on = mid & (phase[k] == 0)
+    ax.scatter(x[k, on, 0] / 1e3, x[k, on, 2] / 1e3, s=4, c=run.particles["material"][on], cmap="tab10", vmin=0, vmax=9)
+    ax.set(ylabel="z [km]", title=f"t = {t[k]:.0f} s from contact", aspect="equal")
+axs[-1].set_xlabel("along track [km] (site frame)"); plt.show()
+print("trench:", {k: float(run.outcome["trench"][k]) for k in ("length", "max_depth", "volume")})""",
     ),
 ]
 
@@ -273,6 +322,6 @@ if __name__ == "__main__":
     import sys
 
     out = sys.argv[1] if len(sys.argv) > 1 else HERE
-    write("01_explore.ipynb", EXPLORE, out)
+    write("01_explore.ipynb", EXPLORE + LOADER, out)
     write("02_ensemble.ipynb", ENSEMBLE, out)
     write("03_fit.ipynb", FIT, out)

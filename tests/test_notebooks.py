@@ -23,7 +23,8 @@ def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch):
         if c.cell_type == "code"
     ), "outputs must be stripped"
     monkeypatch.setenv("JAXMPM_NOTEBOOK_SMALL", "1")
-    monkeypatch.setenv("MPLBACKEND", "Agg")
+    # the kernel's own inline backend (not Agg): every figure becomes a PNG output, checked
+    monkeypatch.delenv("MPLBACKEND", raising=False)
     client = NotebookClient(
         nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
     )
@@ -32,6 +33,14 @@ def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch):
         o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"
     ]
     assert not errors
+    for c in nb.cells:  # every cell that shows a figure has one among its outputs
+        if c.cell_type == "code" and ("plt.show()" in c.source or "display(Image" in c.source):
+            images = [o for o in c.outputs if "image/png" in o.get("data", {})]
+            assert images, f"no figure from the cell starting {c.source[:60]!r}"
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    if name == "01_explore.ipynb":  # the debris panel shows debris
+        drawn = int(text.split("debris drawn:")[1].split()[0])
+        assert drawn > 0, text
 
 
 def test_notebooks_match_their_source(tmp_path):
