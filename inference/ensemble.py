@@ -1,6 +1,6 @@
 """Ensembles: ``simulate`` over a batch of parameters, split across devices.
 
-The batch is split evenly over every local device (``jax.shard_map`` over a 1-D mesh
+The batch is split evenly over every device (``jax.shard_map`` over a 1-D mesh
 named ``"batch"``; padded to a multiple of the device count by repeating its last member,
 the padding dropped from the results); one jit compiles it.  Each device runs its share
 ``chunk`` members at a time (``jax.lax.map``; within a chunk, ``vmap``): on CPUs one at a
@@ -9,8 +9,9 @@ solves steps until its slowest member is done; on accelerators the whole share v
 To use several CPU cores as devices, set
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (or ``jax_num_cpu_devices``) before
 JAX starts: two simulations then overlap their serial parts (8 members on 2 cores:
-5.2-5.9x one run, against 8x on one device; ``benchmarks/RESULTS.md``).  Multi-host:
-``python -m inference.multihost`` (``jax.distributed``).
+5.2-5.9x one run, against 8x on one device; ``benchmarks/RESULTS.md``).  Several
+processes (``jax.distributed``, one or more hosts): the same code, over every process's
+devices; ``python -m inference.multihost`` is a runnable example.
 
 Samplers: :func:`grid` (a Cartesian product), :func:`random` (uniform speed, log-uniform
 mass, angles from :func:`isotropic_angles`: for an isotropic flux of impactors onto a
@@ -124,9 +125,14 @@ def summary(out) -> Summary:
 
 
 def sharded_map(fn, xs: np.ndarray, devices=None, chunk: int | str | None = "auto"):
-    """``fn`` over the rows of ``xs``, the rows split evenly over ``devices`` (default: all
-    local devices; padded to a multiple of their number) with ``jax.shard_map``.  Returns
-    host arrays, padding dropped.
+    """``fn`` over the rows of ``xs``, the rows split evenly over ``devices`` (default:
+    every device of every process, ``jax.devices()``; padded to a multiple of their
+    number) with ``jax.shard_map``.  Returns host arrays, padding dropped.
+
+    The one code path for one process and for several (``jax.distributed``): every
+    process calls it with the same ``xs``, supplies the rows of its own devices
+    (``jax.make_array_from_callback``), and gets every row's result back
+    (``multihost_utils.process_allgather``).
 
     ``chunk``: how many rows each device runs at once (``vmap`` within a chunk, chunks one
     after another: ``jax.lax.map(batch_size=chunk)``); None vmaps a device's whole share.
@@ -135,7 +141,7 @@ def sharded_map(fn, xs: np.ndarray, devices=None, chunk: int | str | None = "aut
     vmapped 8-9.2x one run, one after another 7.5-8.5x; over 2 host devices 5.2-5.9x,
     measured), the whole share on accelerators.
     """
-    devices = list(devices or jax.local_devices())
+    devices = list(devices or jax.devices())
     xs = np.asarray(xs)
     n, k = xs.shape[0], len(devices)
     if n == 0:
@@ -148,7 +154,11 @@ def sharded_map(fn, xs: np.ndarray, devices=None, chunk: int | str | None = "aut
     xp = np.concatenate([xs, np.repeat(xs[-1:], pad, 0)]) if pad else xs
     share = xp.shape[0] // k
     f, sharding = _compiled(fn, tuple(devices), min(chunk or share, share))
-    out = f(jax.device_put(jnp.asarray(xp), sharding))
+    out = f(jax.make_array_from_callback(xp.shape, sharding, lambda index: xp[index]))
+    if not all(d.process_index == jax.process_index() for d in devices):
+        from jax.experimental import multihost_utils
+
+        out = multihost_utils.process_allgather(out, tiled=True)
     return jax.tree.map(lambda a: np.asarray(a)[:n], out)
 
 
@@ -201,7 +211,13 @@ def ensemble(
     device and chunk), and each finished block's summaries are appended to the file and
     flushed, so an interrupted or preempted ensemble keeps them; ``resume=True`` continues
     such a file (same rows, same configuration) with the rows it lacks.  An existing
-    ``out`` is refused otherwise."""
+    ``out`` is refused otherwise.
+
+    Under ``jax.distributed`` every process calls it with the same arguments, and the
+    rows are split over the devices of all of them (:func:`sharded_map`).  Process 0
+    writes ``out`` and returns every row's summary; the others return the summaries of
+    the rows this call ran (a resume reads the count from ``out``, which they must see
+    too)."""
     xs = np.atleast_2d(np.asarray(xs, float))
     if xs.shape[-1] != 3:
         raise ConfigError(
@@ -222,9 +238,13 @@ def ensemble(
     if not out:
         return sharded_map(fn, xs, devices, chunk)
     config = json.dumps(dataclasses.asdict(cfg), default=repr)
-    w, done = _EnsembleFile.open(out, xs, config, resume)
-    ndev = len(list(devices or jax.local_devices()))
+    if jax.process_index() == 0:  # one writer; with several processes, process 0
+        w, done = _EnsembleFile.open(out, xs, config, resume)
+    else:  # the others run the same blocks (a resume: from the count in the file)
+        w, done = None, _members_done(out) if resume else 0
+    ndev = len(list(devices or jax.devices()))
     size = block or ndev * (chunk if isinstance(chunk, int) else 1)
+    ran = []
     try:
         for start in range(done, xs.shape[0], size):
             rows = xs[start : start + size]
@@ -234,12 +254,26 @@ def ensemble(
             res = jax.tree.map(
                 lambda a, n=len(rows): a[:n], sharded_map(fn, padded, devices, chunk)
             )
-            w.append(res)
+            if w:
+                w.append(res)
+            ran.append(res)
+        if w is None:  # the rows this call ran (a resume's earlier rows are in the file)
+            return jax.tree.map(lambda *a: np.concatenate(a), *ran)
         w.close("complete")
     except BaseException as e:
-        w.close("interrupted" if isinstance(e, KeyboardInterrupt) else f"failed: {reason(e)}")
+        if w:
+            w.close("interrupted" if isinstance(e, KeyboardInterrupt) else f"failed: {reason(e)}")
         raise
     return read(out)[1]
+
+
+def _members_done(path) -> int:
+    """How many members an ensemble file holds (read without locking: another process
+    writes it)."""
+    if not os.path.isfile(path):
+        raise ConfigError(f"out = {path!r} is invalid for resume: no such file")
+    with h5py.File(path, "r", locking=False) as f:
+        return int(f.attrs.get("members_done", 0))
 
 
 class _EnsembleFile(FileWriter):
@@ -289,22 +323,6 @@ class _EnsembleFile(FileWriter):
         if self.f:
             self.f.attrs["status"] = status
         super().close()
-
-
-def write(path, xs, res: Summary, cfg):
-    """The whole ensemble's file at once (the multi-host example's gathered results)."""
-    w = FileWriter(
-        path, "ensemble", "out", config=json.dumps(dataclasses.asdict(cfg), default=repr)
-    )
-    try:
-        d = w.f.create_dataset("params", data=xs)
-        d.attrs["columns"] = ["angle", "speed", "mass"]
-        d.attrs["units"] = ["rad", "m/s", "kg"]
-        w.f.attrs.update(members_done=xs.shape[0], members_total=xs.shape[0], status="complete")
-        for name, value in res._asdict().items():
-            w._data(w.f, f"summary/{name}", np.asarray(value), UNITS[name])
-    finally:
-        w.close()
 
 
 def read(path) -> tuple[np.ndarray, Summary]:
@@ -392,7 +410,6 @@ __all__ = [
     "isotropic_angles",
     "Summary",
     "summary",
-    "write",
     "read",
     "plot",
     "as_vector",

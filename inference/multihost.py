@@ -12,13 +12,17 @@ processes itself::
 
     python -m inference.multihost --launch 2 --small
 
-Every process initialises ``jax.distributed``; the batch of impact parameters becomes one
-global array sharded over *all* devices of all processes (a 1-D mesh ``"batch"``), each
-process supplying the rows that live on its own devices
-(``jax.make_array_from_process_local_data``); one jitted ``vmap`` of ``simulate`` runs, each
-device computing its rows; ``multihost_utils.process_allgather`` brings the summaries back
-to every process, and process 0 writes the HDF5 file.  On CPUs the cross-process
+Every process initialises ``jax.distributed`` and then makes the same call as on one
+machine, ``inference.ensemble(xs, cfg, out=...)``: its one code path
+(:func:`inference.sharded_map`) splits the batch of impact parameters over *all* devices
+of all processes (a 1-D mesh ``"batch"``), each process supplying the rows of its own
+devices; every device computes its rows; ``multihost_utils.process_allgather`` brings the
+summaries back to every process, and process 0 writes the HDF5 file block by block (an
+interrupted ensemble resumes with ``resume=True``).  On CPUs the cross-process
 collectives use gloo (``jax_cpu_collectives_implementation``); on GPUs, NCCL.
+
+For a sweep of independent runs a job array needs no collectives at all: each task runs
+``jaxmpm run grazing-mars --set angle=... --out run_$SLURM_ARRAY_TASK_ID.h5``.
 """
 
 from __future__ import annotations
@@ -31,6 +35,24 @@ import sys
 
 #: The coordinator of the processes that ``--launch`` starts on this machine.
 LOCAL_COORDINATOR = "localhost:12355"
+
+
+def small_config():
+    """The reduced configuration of ``--small`` (600 patch particles, 15 s of MPM)."""
+    import jaxmpm
+
+    return jaxmpm.GrazingConfig().replace(
+        length=600e3,
+        width=300e3,
+        spacing=30e3,
+        impactor_particles=33,
+        layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)),
+        mpm_duration=15.0,
+        t_end=3000.0,
+        height=400e3,
+        zone_radius=60e3,
+        dtype="float64",
+    )
 
 
 def run(args) -> None:
@@ -48,57 +70,21 @@ def run(args) -> None:
     jax.distributed.initialize(**{k: v for k, v in given.items() if v is not None})
     jax.config.update("jax_enable_x64", True)
     import numpy as np
-    from jax.experimental import multihost_utils
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     import inference as inf
     import jaxmpm
-    from inference.ensemble import write
 
-    cfg = (
-        jaxmpm.GrazingConfig().replace(
-            length=600e3,
-            width=300e3,
-            spacing=30e3,
-            impactor_particles=33,
-            layers=(("topsoil", 10e3), ("ice", 10e3), ("soil", 20e3)),
-            mpm_duration=15.0,
-            t_end=3000.0,
-            height=400e3,
-            zone_radius=60e3,
-            dtype="float64",
-        )
-        if args.small
-        else jaxmpm.GrazingConfig()
-    )
-    base = cfg.nominal()
+    cfg = small_config() if args.small else jaxmpm.GrazingConfig()
     xs = inf.grid(np.radians(np.linspace(10, 60, args.members)), [10e3], [cfg.nominal_mass])
-    devices = jax.devices()  # global: every process's devices
-    n = len(xs)
-    pad = (-n) % len(devices)
-    xs = np.concatenate([xs, np.repeat(xs[-1:], pad, 0)]) if pad else xs
-    mesh = Mesh(np.asarray(devices), ("batch",))
-    sh = NamedSharding(mesh, PartitionSpec("batch"))
-    # the rows of this process's devices, in mesh order
-    per = len(xs) // len(devices)
-    mine = [k for k, d in enumerate(devices) if d.process_index == jax.process_index()]
-    local = np.concatenate([xs[k * per : (k + 1) * per] for k in mine])
-    batch = jax.make_array_from_process_local_data(sh, local, xs.shape)
-    control = jaxmpm.control_run(cfg)
-    f = jax.jit(
-        jax.vmap(
-            lambda x: inf.summary(jaxmpm.simulate(inf.with_values(base, x), cfg, control=control))
-        ),
-        out_shardings=sh,
-    )
-    res = multihost_utils.process_allgather(f(batch), tiled=True)
-    res = jax.tree.map(lambda a: np.asarray(a)[:n], res)
+    # the same call as on one machine: the rows split over every process's devices
+    res = inf.ensemble(xs, cfg, out=args.out)
     if jax.process_index() == 0:
-        print(f"{n} members on {len(devices)} devices in {jax.process_count()} processes")
-        for x, v in zip(xs[:n], res.trench_volume):
+        print(
+            f"{len(xs)} members on {jax.device_count()} devices in {jax.process_count()} processes"
+        )
+        for x, v in zip(xs, res.trench_volume):
             print(f"  angle {math.degrees(x[0]):5.1f} deg: trench volume {v:.4g} m^3")
         if args.out:
-            write(args.out, xs[:n], res, cfg)
             print(f"wrote {args.out}")
     jax.distributed.shutdown()
 

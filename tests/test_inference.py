@@ -767,6 +767,15 @@ def test_multihost_example_runs_in_two_processes(tmp_path):
     assert "2 members on 2 devices in 2 processes" in p.stdout
     xs, summ = inf.ensemble_read(str(out))
     assert xs.shape == (2, 3) and np.all(summ.trench_volume > 0)
+    with h5py.File(out, "r") as f:  # written block by block by process 0, as on one machine
+        assert f.attrs["status"] == "complete" and f.attrs["members_done"] == 2
+    # the same members in this one process: the same summaries (one device per process
+    # there, so each member runs alone on a CPU device, as here)
+    from inference.multihost import small_config
+
+    one = inf.ensemble(xs, small_config())
+    np.testing.assert_allclose(summ.trench_volume, one.trench_volume, rtol=1e-8)
+    np.testing.assert_allclose(summ.escaped_mass, one.escaped_mass, rtol=1e-8)
 
 
 @pytest.mark.slow
