@@ -50,6 +50,23 @@ def test_plot_drawing_functions_take_jax_arrays():
     fig.savefig(BytesIO(), format="png")
 
 
+def test_an_ejecta_budget_with_no_ejecta_says_so():
+    """Zero curves alone read as a broken figure: both panels say that nothing left."""
+    t = np.linspace(0.0, 40.0, 9)
+    budget = {"time": t, "mass_on_grid": np.full(9, 1e12), "mass_free": np.zeros(9)}
+    budget["mass_landed"] = np.zeros(9)
+    fate = -np.ones(4, np.int32)
+    fig = P.plot_ejecta_budget(budget, fate, np.zeros(4), np.full(4, 1e9), 0.0, 0.0, 3000.0)
+    said = [[x.get_text() for x in ax.texts] for ax in fig.axes]
+    assert said == [
+        ["no mass left the grid during the MPM phase"],
+        ["no mass left the grid during the run"],
+    ]
+    full = {**budget, "mass_on_grid": 1e12 - 1e9 * t, "mass_free": 1e9 * t}
+    fig = P.plot_ejecta_budget(full, fate, np.zeros(4), np.full(4, 1e9), 0.0, 0.0, 3000.0)
+    assert all(not ax.texts for ax in fig.axes)
+
+
 def test_plot_drawing_functions_make_their_own_figure_without_axes():
     t = np.linspace(0.0, 1.0, 5)
     fig = P.plot_energy(t, np.ones(5), np.zeros(5), title="energies")

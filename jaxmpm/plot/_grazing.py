@@ -259,6 +259,16 @@ def plot_ejecta_budget(
     ax2.set_ylabel("mass [kg]")
     ax2.set_title("after it: the free flights to the end")
     ax2.legend(fontsize=8, loc="center right")  # below the top, where the masses are
+    if not np.any(curves["left the grid (net)"] > 0):  # flat zero curves: say why
+        for a, what in ((ax, "the MPM phase"), (ax2, "the run")):
+            a.text(
+                0.5,
+                0.8,
+                f"no mass left the grid during {what}",
+                transform=a.transAxes,
+                ha="center",
+                color="0.35",
+            )
     if own:
         fig.tight_layout()
     return fig
