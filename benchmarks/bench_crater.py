@@ -12,7 +12,8 @@ compared by Pierazzo et al. (2008).  ``crater``: the same impact under gravity
 (``--pi2``, ``g a / U^2``): the transient crater's diameter at the pre-impact level, its
 depth and its volume against the scaling of a strengthless, non-porous target (Schmidt &
 Housen 1987; Holsapple 1993).  Each runs at every ``--cells`` (cells per projectile radius,
-2 x 2 particles per cell) and prints one table row; ``--out`` writes one JSON line per run.
+``--particles-per-cell`` along each axis, 2 by default) and prints one table row; ``--out``
+writes one JSON line per run.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import time
 P8_PIERAZZO_5KMS = (3.2e9, 0.5e9)
 
 
-def one(kind, cells, speed, pi2, courant, viscosity, well_balanced=False) -> dict:
+def one(kind, cells, speed, pi2, courant, viscosity, well_balanced=False, ppc=2) -> dict:
     import jax
     import numpy as np
 
@@ -41,6 +42,7 @@ def one(kind, cells, speed, pi2, courant, viscosity, well_balanced=False) -> dic
         viscosity=visc,
         speed=speed,
         well_balanced=well_balanced,
+        particles_per_cell=ppc,
     )
     if kind == "pressure":
         setup = vi.vertical_impact(pi2=0.0, width=12.0, depth=12.0, **kw)
@@ -141,6 +143,9 @@ def main():
     ap.add_argument("--pi2", type=float, default=3e-3, help="g a / U^2 of the crater runs")
     ap.add_argument("--courant", type=float, default=0.3)
     ap.add_argument(
+        "--particles-per-cell", type=int, default=2, help="particles per cell along each axis"
+    )
+    ap.add_argument(
         "--viscosity", type=float, nargs=2, default=None, help="C_Q C_L (default: the model's)"
     )
     ap.add_argument(
@@ -166,7 +171,14 @@ def main():
     for kind in args.only or ("pressure", "crater"):
         for cells in args.cells:
             r = one(
-                kind, cells, args.speed, args.pi2, args.courant, args.viscosity, args.well_balanced
+                kind,
+                cells,
+                args.speed,
+                args.pi2,
+                args.courant,
+                args.viscosity,
+                args.well_balanced,
+                args.particles_per_cell,
             )
             print(row(r), flush=True)
             if args.out:

@@ -63,6 +63,7 @@ class FitWriter(FileWriter):
             g.create_dataset("a", data=[m.a for m in target.orbits.moons]).attrs["units"] = "m"
             g.create_dataset("e", data=[m.e for m in target.orbits.moons]).attrs["units"] = "1"
             g.create_dataset("i", data=[m.i for m in target.orbits.moons]).attrs["units"] = "rad"
+        self.f.flush()  # readable (jaxmpm info) while the first evaluation compiles
 
     def start(self, k):
         g = self.f.create_group(f"starts/{k}")
@@ -77,6 +78,7 @@ class FitWriter(FileWriter):
                 "time": "s",
             }[name]
         self.g = g
+        self.f.flush()
 
     def append(self, **row):
         for k, v in row.items():

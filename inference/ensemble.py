@@ -309,6 +309,7 @@ class _EnsembleFile(FileWriter):
         d.attrs["columns"] = ["angle", "speed", "mass"]
         d.attrs["units"] = ["rad", "m/s", "kg"]
         self.f.attrs.update(members_done=0, members_total=xs.shape[0])
+        self.expected = {"/summary": xs.shape[0]}
         self.f.create_group("summary")
         self.flush()
         return self, 0

@@ -85,15 +85,8 @@ def run(
     from .scenarios.base import chunk_schedule
 
     writer = RunWriter(out, setup, scenario, __version__) if out else None
-    sizes = chunk_schedule(setup.n_steps, setup.config.get("frames", 1))
-    chunks = {}
-    for k in sizes:
-        if k not in chunks:
-            chunks[k], observe = make_chunk(setup, k)
-    state = setup.state
-    rows = [jax.tree.map(lambda a: np.asarray(a)[None], observe(state))]
     with (
-        _Status(writer),
+        _Status(writer),  # from here on, an interruption or failure is the file's status
         tqdm(
             total=setup.n_steps,
             unit="step",
@@ -103,6 +96,13 @@ def run(
             dynamic_ncols=True,
         ) as bar,
     ):
+        sizes = chunk_schedule(setup.n_steps, setup.config.get("frames", 1))
+        chunks = {}
+        for k in sizes:
+            if k not in chunks:
+                chunks[k], observe = make_chunk(setup, k)
+        state = setup.state
+        rows = [jax.tree.map(lambda a: np.asarray(a)[None], observe(state))]
         if writer:
             writer.append_diagnostics(rows[0])
             writer.append_snapshot(state, 0)
@@ -261,26 +261,28 @@ def run_grazing(
     if resume:
         _check_checkpoint(out, c.state.particles)  # before the file is touched
         writer = GrazingWriter.reopen(out)
-        writer.rewind()
-        g = latest_checkpoint(writer.f)
-        p = c.state.particles
-        # a schema-1 file has no internal energy or damage: its models carried none (zero)
-        keys = [k for k in GrazingWriter.CHECKPOINT if k in g]
-        parts = eqx.tree_at(
-            lambda q: [getattr(q, k) for k in keys], p, [jnp.asarray(g[k][:]) for k in keys]
-        )
-        c = Coupled(
-            type(c.state)(parts, jnp.asarray(g["time"][()]), jnp.asarray(g["step"][()])),
-            jnp.asarray(g["phase"][:]),
-        )
-        done = int(g.attrs.get("steps_done", writer.f.attrs["steps_done"]))
     elif out:
         writer = GrazingWriter(out, setup, scenario, __version__, model_for(cfg), start, n)
-        rows = budget(c, model_for(cfg))
-        writer.append_chunk({k: np.asarray(v)[None] for k, v in rows.items()}, c, 0)
     else:
         writer = None
-    with _Status(writer):
+    with _Status(writer):  # from here on, an interruption or failure is the file's status
+        if resume:
+            writer.rewind()
+            g = latest_checkpoint(writer.f)
+            p = c.state.particles
+            # a schema-1 file has no internal energy or damage: its models carried none
+            keys = [k for k in GrazingWriter.CHECKPOINT if k in g]
+            parts = eqx.tree_at(
+                lambda q: [getattr(q, k) for k in keys], p, [jnp.asarray(g[k][:]) for k in keys]
+            )
+            c = Coupled(
+                type(c.state)(parts, jnp.asarray(g["time"][()]), jnp.asarray(g["step"][()])),
+                jnp.asarray(g["phase"][:]),
+            )
+            done = int(g.attrs.get("steps_done", writer.f.attrs["steps_done"]))
+        elif writer:
+            rows = budget(c, model_for(cfg))
+            writer.append_chunk({k: np.asarray(v)[None] for k, v in rows.items()}, c, 0)
         with tqdm(
             total=n,
             initial=done,

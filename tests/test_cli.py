@@ -229,6 +229,20 @@ def test_run_file_records_its_provenance(run_file, capsys):
     assert main(["info", str(run_file)]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("made by:"))
     assert f"jax {jax.__version__}" in line and "x64 on" in line
+    with h5py.File(run_file, "r") as f:
+        assert line.endswith(f" on {f.attrs['created']}")  # and when
+
+
+def test_help_lists_examples(capsys):
+    """The command's own help ends with examples, as each subcommand's does."""
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "examples:\n  jaxmpm scenarios grazing-mars" in out and "COMMAND --help" in out
+    for command in ("run", "info", "plot", "fit", "fit-properties", "scenarios"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        assert "examples:\n  jaxmpm " in capsys.readouterr().out, command
 
 
 def test_info_prints_the_summary(run_file, capsys):

@@ -12,6 +12,7 @@ import equinox as eqx
 import h5py
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from jaxmpm.cli import main
@@ -45,6 +46,10 @@ def test_a_run_stopped_inside_jit_reports_its_reason(tmp_path, capsys):
         assert f.attrs["status"] == (
             "failed: a particle left the grid; enlarge the grid or add walls"
         )
+    # its figures are drawn, with a warning that they end where the run stopped
+    assert main(["plot", str(out), "--out", str(tmp_path / "plots")]) == 0
+    err = capsys.readouterr().err
+    assert "is not complete (status: failed: a particle left the grid" in err, err
 
 
 def test_reason_finds_the_check_after_the_stack():
@@ -163,6 +168,21 @@ def test_info_reads_a_file_being_written_and_names_a_killed_writer(tmp_path, cap
         assert f"pid {p.pid}" in status and "no longer runs" in status, status
 
 
+def test_info_names_the_killed_writer_of_an_ensemble(tmp_path, capsys):
+    """An ensemble file left ``running`` by a writer that is gone: ``info`` says so."""
+    from inference.ensemble import _EnsembleFile
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    path = tmp_path / "ens.h5"
+    w, _ = _EnsembleFile.open(str(path), np.array([[0.2, 1e4, 1e18]] * 2), "{}", False)
+    w.set(writer_pid=gone.pid)
+    w.f.close()  # killed: no status written
+    assert main(["info", str(path)]) == 0
+    status = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("status:"))
+    assert f"running (its writer (pid {gone.pid}" in status and "0 of 2 members" in status
+
+
 def test_info_reads_a_file_another_process_holds_open(done, tmp_path, capsys):
     held = tmp_path / "held.h5"
     held.write_bytes(done.read_bytes())
@@ -204,27 +224,45 @@ def test_impact_parameters_are_checked_under_jit():
 
 
 @pytest.mark.parametrize(
-    "value, words",
+    "name, value, words",
     [
-        ("100", "more than 32-bit indices reach"),
-        ("1e-300", "more than 32-bit indices reach"),
-        ("10e3", "GiB, and this machine has 1 GiB"),
+        ("spacing", "100", "more than 32-bit indices reach"),
+        ("spacing", "1e-300", "more than 32-bit indices reach"),
+        ("spacing", "10e3", "GiB, and this machine has 1 GiB"),
+        ("impactor_particles", "10000000000", "lower impactor_particles"),
+        ("impactor_particles", "30000000", "GiB, and this machine has 1 GiB"),
     ],
 )
 def test_a_run_that_cannot_fit_is_refused_before_it_starts(
-    tmp_path, capsys, monkeypatch, value, words
+    tmp_path, capsys, monkeypatch, name, value, words
 ):
-    """Spacings whose particles or grid cannot be indexed, or need more memory than the
-    machine has (here made 1 GiB), are refused in one line with the estimate, before any
-    array is built."""
+    """Spacings or impactor particle counts whose particles or grid cannot be indexed, or
+    need more memory than the machine has (here made 1 GiB), are refused in one line with
+    the estimate, naming the parameter responsible, before any array is built."""
     import jaxmpm.scenarios.grazing as grazing
 
     monkeypatch.setattr(grazing, "memory_limit", lambda: float(2**30))
     out = tmp_path / "x.h5"
-    assert main(["run", "grazing-mars", "--out", str(out), "--set", f"spacing={value}"]) == 2
+    assert main(["run", "grazing-mars", "--out", str(out), "--set", f"{name}={value}"]) == 2
     line = one_line(capsys)
-    assert line.startswith("jaxmpm: error: spacing = ") and words in line, line
+    assert line.startswith(f"jaxmpm: error: {name} = ") and words in line, line
     assert not out.exists()
+
+
+def test_an_interrupt_before_the_first_chunk_is_the_files_status(tmp_path, capsys, monkeypatch):
+    """Ctrl-C (or SIGTERM) while the first chunk compiles: the file's status says
+    interrupted (not running), and the message does not claim it keeps finished chunks."""
+    import jaxmpm.driver
+
+    def interrupted(setup, steps):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(jaxmpm.driver, "make_chunk", interrupted)
+    out = tmp_path / "x.h5"
+    assert main(["run", "disks", "--out", str(out), *QUICK]) == 130
+    assert one_line(capsys) == f"jaxmpm: interrupted; {out} has no finished chunk"
+    with h5py.File(out, "r") as f:
+        assert f.attrs["status"] == "interrupted" and f.attrs["steps_done"] == 0
 
 
 def test_a_bound_approach_is_refused_by_run_as_by_fit(tmp_path, capsys):

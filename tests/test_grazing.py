@@ -450,6 +450,9 @@ def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, 
     assert tree["budget"]["melted_mass"].dims == ("time", "material_name")
     assert tree["snapshots"]["phase"].dims == ("time", "particle")
     assert tree["particles"]["x0"].dims == ("particle", "axis")
+    trench = tree["outcome/trench"]
+    assert trench["depth"].dims == ("s_centres", "w_centres") and "s_centres" in trench.coords
+    assert tree["outcome/ejecta"]["r"].dims == ("particle", "axis")
     run = jaxmpm.io.load(full)  # the typed result: the outcome, and the exact checkpoint
     assert run.kind == "grazing" and "trench" in run.outcome and run.units["angle"] == "deg"
     assert run.checkpoint()["x"].shape == run.snapshots["x"].shape[1:]

@@ -47,6 +47,23 @@ def _sigterm_to_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def _finished_any(path) -> bool:
+    """Whether a file being written holds any finished chunk, step, member or iteration
+    (its counters; True where it has none to read)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r", locking=False) as f:
+            for key in ("steps_done", "members_done", "particles_done"):
+                if key in f.attrs:
+                    return int(f.attrs[key]) > 0
+            if "starts" in f:
+                return any(g["loss"].shape[0] > 0 for g in f["starts"].values())
+    except (OSError, KeyError, ValueError):
+        return False
+    return True
+
+
 def guarded(call, out: str, kept: str) -> int:
     """Run the long job ``call()`` (it returns the exit status): SIGTERM ends it like
     Ctrl-C, and an interruption (status 130) or a failure (status 1) is one line on stderr
@@ -64,7 +81,9 @@ def guarded(call, out: str, kept: str) -> int:
     )
 
     def what_is_kept():
-        return f"{out} keeps {kept}" if os.path.exists(out) else f"nothing was written to {out}"
+        if not os.path.exists(out):
+            return f"nothing was written to {out}"
+        return f"{out} keeps {kept}" if _finished_any(out) else f"{out} has no finished chunk"
 
     try:
         return call()

@@ -398,7 +398,10 @@ def info_ensemble(path, f) -> int:
     s = f["summary"]
     done = int(f.attrs.get("members_done", len(xs)))
     print(f"file:        {path} (schema {int(f.attrs['schema_version'])}, ensemble of {len(xs)})")
-    print(f"status:      {f.attrs.get('status', 'complete')}; {done} of {len(xs)} members done")
+    from ._info import status
+
+    state = status(f.attrs) if "status" in f.attrs else "complete"
+    print(f"status:      {state}; {done} of {len(xs)} members done")
     if done == 0:
         return 0
     print(

@@ -6,7 +6,7 @@ import datetime
 import json
 
 
-def _status(attrs) -> str:
+def status(attrs) -> str:
     """The file's status; for a ``running`` file whose writer is gone, why, and when it
     last wrote."""
     from ..io._base import writer_gone
@@ -32,7 +32,9 @@ def cmd_info(args) -> int:
     with readable(args.file), read(args.file) as f:
         rc = _info(args, f)
         if "provenance_json" in f.attrs:
-            print("made by:     " + provenance_line(json.loads(f.attrs["provenance_json"])))
+            made = provenance_line(json.loads(f.attrs["provenance_json"]))
+            created = f" on {f.attrs['created']}" if "created" in f.attrs else ""
+            print(f"made by:     {made}{created}")
         return rc
 
 
@@ -70,7 +72,7 @@ def _info(args, f) -> int:
         f"file:        {args.file} (schema {int(a['schema_version'])}, jaxmpm "
         f"{a['jaxmpm_version']})"
     )
-    print(f"scenario:    {a['scenario']}   status: {_status(a)}")
+    print(f"scenario:    {a['scenario']}   status: {status(a)}")
     print(
         f"steps:       {int(a['steps_done'])} of {int(a['steps_total'])}, "
         f"dt = {float(a['dt']):.6g} s"
@@ -133,7 +135,7 @@ def _info_orbits(path, f) -> int:
     a = f.attrs
     cfg = json.loads(f["config"].attrs["config_json"])
     print(f"file:        {path} (schema {int(a['schema_version'])}, jaxmpm {a['jaxmpm_version']})")
-    print(f"scenario:    {a['scenario']}   status: {_status(a)}")
+    print(f"scenario:    {a['scenario']}   status: {status(a)}")
     print(
         f"particles:   {int(a['particles_done'])} of {int(a['particles_total'])} propagated "
         f"for {cfg['t_end']:.6g} s (J2 {'on' if cfg['j2'] else 'off'}, rtol {cfg['rtol']:g})"
@@ -175,7 +177,7 @@ def _info_grazing(path, f) -> int:
     cfg = json.loads(f["config"].attrs["config_json"])
     n = f["particles/mass"].shape[0]
     print(f"file:        {path} (schema {int(a['schema_version'])}, jaxmpm {a['jaxmpm_version']})")
-    print(f"scenario:    {a['scenario']}   status: {_status(a)}   stage: {a['stage']}")
+    print(f"scenario:    {a['scenario']}   status: {status(a)}   stage: {a['stage']}")
     print(
         f"MPM phase:   {int(a['steps_done'])} of {int(a['steps_total'])} steps, dt = "
         f"{float(a['dt']):.4g} s, from t = {float(a['entry_time']):.4g} s (zone entry); "

@@ -253,7 +253,19 @@ def _command(sub, name: str, help: str):
 def build_parser() -> argparse.ArgumentParser:
     from .. import __version__
 
-    ap = Parser(prog="jaxmpm", description="Differentiable MPM simulator of grazing impacts.")
+    ap = Parser(
+        prog="jaxmpm",
+        description="Differentiable MPM simulator of grazing impacts.",
+        epilog=(
+            "examples:\n"
+            "  jaxmpm scenarios grazing-mars\n"
+            "  jaxmpm run grazing-mars --out run.h5 && jaxmpm info run.h5\n"
+            "  jaxmpm plot run.h5 --out figures/     # and: paraview run.xdmf\n"
+            "  jaxmpm fit run.h5 --out fit.h5 --set angle=13\n"
+            "'jaxmpm COMMAND --help' describes each command, with examples."
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--version", action="version", version=f"jaxmpm {__version__}")
     ap.add_argument(
         "-v",

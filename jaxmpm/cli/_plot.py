@@ -51,4 +51,10 @@ def _plot(args, read) -> int:
                 f"{len(paths)} figure(s) of what it holds so far, none of its outcome",
                 file=sys.stderr,
             )
+        elif kind == "mpm" and status != "complete":  # the figures end where the run stopped
+            print(
+                f"jaxmpm: warning: {args.file} is not complete (status: {status}); the "
+                f"figures show it up to its last snapshot",
+                file=sys.stderr,
+            )
     return 0

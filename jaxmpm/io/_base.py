@@ -53,10 +53,11 @@ def check_writable(
 CHUNK_BYTES = 2**16
 
 
-def growable_layout(first: np.ndarray) -> dict:
+def growable_layout(first: np.ndarray, expected: int | None = None) -> dict:
     """Chunking and compression of a growable dataset whose first append is ``first``:
-    chunks of at most CHUNK_BYTES (one row at least, at most 1024), compressed (shuffle
-    + gzip) only where a chunk is one row.
+    chunks of at most CHUNK_BYTES (one row at least, at most 1024, and no more than the
+    ``expected`` rows of the whole dataset, so that a short run's file is not mostly
+    empty chunks), compressed (shuffle + gzip) only where a chunk is one row.
 
     Rows are appended in parts, and a kill may come at any moment.  A one-row chunk is
     written whole, once.  A chunk of several rows is filled over several appends; were it
@@ -65,7 +66,7 @@ def growable_layout(first: np.ndarray) -> dict:
     index naming space that holds something else, the rows already checkpointed in that
     chunk unreadable.  Uncompressed, the chunk keeps its size and its address, and the
     rows already there are written again with the same bytes."""
-    rows = max(1, min(1024, CHUNK_BYTES // max(1, first[0].nbytes)))
+    rows = max(1, min(1024, CHUNK_BYTES // max(1, first[0].nbytes), expected or 1024))
     kw = dict(maxshape=(None,) + first.shape[1:], chunks=(rows,) + first.shape[1:])
     if rows == 1:
         kw.update(compression="gzip", compression_opts=4, shuffle=True)
@@ -218,11 +219,15 @@ class FileWriter:
             del group[name]
         return self._data(group, name, value, unit)
 
+    #: The rows each growable group will hold, by group path (set by each writer):
+    #: no chunk is larger than its whole dataset.
+    expected: dict[str, int] = {}
+
     def _data(self, group, name, value, unit, growable=False):
         value = np.asarray(value)
         kw = {}
         if growable:
-            kw = growable_layout(value)
+            kw = growable_layout(value, self.expected.get(group.name))
         ds = group.create_dataset(name, data=value, **kw)
         ds.attrs["units"] = unit
         return ds

@@ -34,6 +34,22 @@ PARTICLE_DIMS = {
     "mass": ("particle",),
     "x0": ("particle", "axis"),
 }
+#: The dimensions of one state's per-particle arrays (a checkpoint, the ejecta's ends).
+STATE_DIMS = {
+    "x": ("particle", "axis"),
+    "v": ("particle", "axis"),
+    "r": ("particle", "axis"),
+    "stress": ("particle", "voigt"),
+    **{k: ("particle",) for k in ("mass", "volume", "energy", "damage", "phase", "material")},
+    **{k: ("particle",) for k in ("fate", "class", "t", "capture_weight")},
+}
+#: The dimensions of a grazing run's trench maps: bins along and across the track.
+TRENCH_DIMS = {
+    "depth": ("s_centres", "w_centres"),
+    "top_material": ("s_centres", "w_centres"),
+    "smooth_depth": ("s_centres", "w_centres"),
+    "width": ("s_centres",),
+}
 #: The dimensions of the MPM runs' diagnostics and the grazing runs' budget.
 SERIES_DIMS = {
     "momentum": ("time", "axis"),
@@ -69,27 +85,37 @@ def _scale(f, name: str, coords) -> h5py.Dataset:
 
 def label(f, group, dims: dict[str, tuple[str, ...]]) -> None:
     """Attach dimension scales to the datasets of ``group`` that ``dims`` names (and whose
-    rank matches; in a time-first group, any other 1-D dataset is a series in ``time``),
-    once: a group whose datasets are labelled already is left as it is.  ``time`` is the
-    group's own ``time`` dataset; the other names are root scales (:func:`coordinates`),
-    made on first use."""
-    timed = "time" in group
+    rank matches; in a time-first group, any other 1-D dataset is a series in ``time``).
+    A name that is a 1-D dataset of the group itself (its ``time``, a trench's bin
+    centres) is that dataset, made a scale; the other names are root scales
+    (:func:`coordinates`), made on first use.  Once: a dataset's axis that has a scale
+    already is left as it is, and a time-first group whose ``time`` is a scale is
+    labelled already."""
+    t = group.get("time")
+    timed = isinstance(t, h5py.Dataset) and t.ndim == 1
+    if timed and h5py.h5ds.is_scale(t.id):
+        return
+    own = {
+        k: ds
+        for k, ds in group.items()
+        if isinstance(ds, h5py.Dataset) and ds.ndim == 1 and any(k in n for n in dims.values())
+    }
     if timed:
-        t = group["time"]
-        if h5py.h5ds.is_scale(t.id):
-            return
-        t.make_scale("time")
+        own["time"] = t
+    for k, ds in own.items():
+        if not h5py.h5ds.is_scale(ds.id):
+            ds.make_scale(k)
     coords = None
     for key, ds in group.items():
         names = dims.get(key, ("time",) if timed else None)
-        if key == "time" or not isinstance(ds, h5py.Dataset) or names is None:
+        if key in own or not isinstance(ds, h5py.Dataset) or names is None:
             continue
         if len(names) != ds.ndim:
             continue
         for axis, name in enumerate(names):
-            if name != "time" and name not in f:
+            if name not in own and name not in f:
                 coords = coordinates(f) if coords is None else coords
-            scale = group["time"] if name == "time" else _scale(f, name, coords)
+            scale = own[name] if name in own else _scale(f, name, coords)
             if scale.shape[0] != ds.shape[axis] and name != "time":
                 continue
             if not ds.dims[axis].keys():

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ._base import FileWriter
-from ._dims import PARTICLE_DIMS, SERIES_DIMS, label
+from ._dims import PARTICLE_DIMS, SERIES_DIMS, STATE_DIMS, TRENCH_DIMS, label
 from ._read import CHECKPOINT_SLOTS, latest_checkpoint
 from ._xdmf import sidecar_path, write_sidecar
 
@@ -141,6 +141,10 @@ class RunWriter(_RunFile):
         dim = m.dim
         self.dim = dim
         f.attrs.update(steps_total=setup.n_steps, steps_done=0, dt=m.dt, dim=dim)
+        frames = setup.config.get("frames")
+        self.expected = {"/diagnostics": setup.n_steps + 1}
+        if frames:
+            self.expected["/snapshots"] = int(frames) + 1
         g = f.create_group("grid")
         g.attrs.update(origin=m.grid.origin, dx=m.grid.dx, cells=m.grid.cells, units="m")
         mat = f.create_group("materials")
@@ -220,6 +224,7 @@ class OrbitWriter(_RunFile):
         super().__init__(path, "orbits", scenario, version, setup.config)
         f = self.f
         f.attrs.update(particles_total=len(setup.mass), particles_done=0)
+        self.expected = {"/outcome": len(setup.mass)}
         ini = f.create_group("initial")
         self._data(ini, "r", setup.r0, "m")
         self._data(ini, "v", setup.v0, "m/s")
@@ -276,6 +281,7 @@ class GrazingWriter(_RunFile):
             stage="mpm",
             entry_time=float(start.entry_time),
         )
+        self.expected = {"/budget": steps_total + 1, "/snapshots": int(setup.frames) + 1}
         g = f.create_group("grid")
         g.attrs.update(
             origin=model.grid.origin, dx=model.grid.dx, cells=model.grid.cells, units="m"
@@ -401,6 +407,8 @@ class GrazingWriter(_RunFile):
             self._data(e, "class" if k == "klass" else k, np.asarray(getattr(ejecta, k)), unit)
         e.attrs["classes"] = ["captured", "re-impacted", "escaped"]
         e.attrs["class_minus_one"] = "on the grid at the end of the MPM phase"
+        label(self.f, t, TRENCH_DIMS)
+        label(self.f, e, STATE_DIMS)
         self._fragments(out, fragments, linking_length)
         if melted is not None:
             sh = out.create_group("shock")

@@ -75,16 +75,22 @@ def require_fits(cfg: GrazingConfig) -> None:
     need = BYTES_PER_PARTICLE * particles + BYTES_PER_NODE * nodes
     have = memory_limit()
     what = f"{particles:.3g} particles and a grid of {nodes:.3g} nodes"
+    # the parameter to blame: the impactor's particle count where they are most of them
+    impactor = cfg.impactor_particles
+    if impactor > particles - impactor and BYTES_PER_PARTICLE * impactor > BYTES_PER_NODE * nodes:
+        name, value, fix = "impactor_particles", impactor, "lower impactor_particles"
+    else:
+        name, value = "spacing", cfg.discretisation.spacing
+        fix = "raise spacing, or shrink length and width"
     if max(particles, nodes) >= 2**31:
         raise ConfigError(
-            f"spacing = {cfg.discretisation.spacing!r} is invalid: it makes {what}, more than "
-            "32-bit indices reach (2^31); raise spacing, or shrink length and width"
+            f"{name} = {value!r} is invalid: it makes {what}, more than 32-bit indices "
+            f"reach (2^31); {fix}"
         )
     if need > have:
         raise ConfigError(
-            f"spacing = {cfg.discretisation.spacing!r} is invalid: {what} need about "
-            f"{need / 2**30:.3g} GiB, and this machine has {have / 2**30:.3g} GiB; raise "
-            "spacing, or shrink length and width"
+            f"{name} = {value!r} is invalid: {what} need about {need / 2**30:.3g} GiB, and "
+            f"this machine has {have / 2**30:.3g} GiB; {fix}"
         )
 
 
