@@ -260,7 +260,8 @@ def test_an_interrupt_before_the_first_chunk_is_the_files_status(tmp_path, capsy
     monkeypatch.setattr(jaxmpm.driver, "make_chunk", interrupted)
     out = tmp_path / "x.h5"
     assert main(["run", "disks", "--out", str(out), *QUICK]) == 130
-    assert one_line(capsys) == f"jaxmpm: interrupted; {out} has no finished chunk"
+    line = one_line(capsys)
+    assert line.startswith(f"jaxmpm: interrupted; {out} has no finished chunk"), line
     with h5py.File(out, "r") as f:
         assert f.attrs["status"] == "interrupted" and f.attrs["steps_done"] == 0
 

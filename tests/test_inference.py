@@ -692,7 +692,11 @@ def test_long_cli_jobs_end_in_one_line_when_interrupted_or_failing(capsys, tmp_p
         f"jaxmpm: interrupted; nothing was written to {tmp_path / 'none.h5'}\n"
     )
     monkeypatch.chdir(tmp_path)
-    open("fit.h5", "w").close()
+    open("fit.h5", "w").close()  # not yet a readable file: it keeps nothing
+    assert guarded(_raise(KeyboardInterrupt), "fit.h5", "every finished iteration") == 130
+    assert capsys.readouterr().err == "jaxmpm: interrupted; fit.h5 has no finished iteration\n"
+    with h5py.File("fit.h5", "w") as f:  # one iteration written
+        f.create_dataset("starts/0/loss", data=[1.0])
 
     def interrupted():
         raise KeyboardInterrupt

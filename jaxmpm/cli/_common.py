@@ -83,7 +83,9 @@ def guarded(call, out: str, kept: str) -> int:
     def what_is_kept():
         if not os.path.exists(out):
             return f"nothing was written to {out}"
-        return f"{out} keeps {kept}" if _finished_any(out) else f"{out} has no finished chunk"
+        if _finished_any(out):
+            return f"{out} keeps {kept}"
+        return f"{out} has {kept.replace('every ', 'no ', 1)}"  # "no finished chunk"
 
     try:
         return call()
