@@ -102,6 +102,14 @@ def run(
             if k not in chunks:
                 chunks[k], observe = make_chunk(setup, k)
         state = setup.state
+        log.debug(
+            "%s: %d particles, %d steps in %d chunks (%d compiled sizes)",
+            scenario or "run",
+            state.particles.mass.shape[0],
+            setup.n_steps,
+            len(sizes),
+            len(chunks),
+        )
         rows = [jax.tree.map(lambda a: np.asarray(a)[None], observe(state))]
         if writer:
             writer.append_diagnostics(rows[0])
@@ -117,6 +125,8 @@ def run(
                 writer.append_diagnostics(d)
                 writer.append_snapshot(state, done)
                 writer.progress(done)
+            log.debug("step %d of %d, t = %.6g s%s", done, setup.n_steps, float(state.time),
+                      f", written to {out}" if writer else "")  # fmt: skip
             bar.update(k)
     return state, {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
 
@@ -297,6 +307,8 @@ def run_grazing(
                 done += k
                 if writer:
                     writer.append_chunk(jax.tree.map(np.asarray, rows), c, done)
+                log.debug("MPM step %d of %d, t = %.6g s from contact%s", done, n,
+                          float(c.state.time), ", checkpointed" if writer else "")  # fmt: skip
                 bar.update(k)
         log.info(
             "%s: trench (with a control run of the patch alone) and the free flight of %d "

@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 import h5py
 import matplotlib
 import matplotlib.lines
+import matplotlib.ticker
 import numpy as np
 from jaxtyping import ArrayLike, Float, Int
 
@@ -81,18 +82,20 @@ def plot_configuration(
         xk, m, ph = xk[order], mat[order], np.asarray(phase[col])[order]
         # every particle in view (those in free flight too, which the title counts)
         low, high = np.minimum(lo, xk.min(0)), np.maximum(hi, xk.max(0))
+        pad = 0.05 * (high - low) + np.array([200.0, 100.0, 100.0])  # room for the markers
         rows = ((0, 2, "height above the contact plane z [km]"), (0, 1, "across y [km]"))
         for row, (a, b, lab) in enumerate(rows):
             ax = flat[row * k + col]
             ax.scatter(xk[:, a], xk[:, b], c=[cmap(j) for j in m], s=1.5)
             free = ph == FREE
             ax.scatter(xk[free, a], xk[free, b], s=16, facecolors="none", edgecolors="k", lw=0.7)
-            ax.set_xlim(low[0] - 200, high[0] + 200)
+            ax.set_xlim(low[0] - pad[0], high[0] + pad[0])
+            ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(5))  # labels apart
             if row == 0:
-                ax.set_ylim(low[2] - 100, max(z_top / 1e3, high[2] + 100))
+                ax.set_ylim(low[2] - pad[2], max(z_top / 1e3, high[2] + pad[2]))
                 ax.set_title(f"t = {times[col]:.4g} s, {int(np.sum(free))} in free flight")
             else:
-                ax.set_ylim(low[1] - 100, high[1] + 100)
+                ax.set_ylim(low[1] - pad[1], high[1] + pad[1])
             ax.set_aspect("equal", adjustable="box")  # both views to scale
             ax.set_xlabel("along track x [km] (site frame)")
             ax.set_ylabel(lab)
