@@ -31,12 +31,12 @@ def _plot(args, read) -> int:
     with read(args.file) as f:
         kind = f.attrs.get("kind", "mpm")
     if kind in ("fit", "ensemble", "fit-properties"):
-        from . import _fit
+        from . import _fitplots
 
         paths = {
-            "fit": _fit.plot,
-            "ensemble": _fit.plot_ensemble_file,
-            "fit-properties": _fit.plot_properties,
+            "fit": _fitplots.plot,
+            "ensemble": _fitplots.plot_ensemble_file,
+            "fit-properties": _fitplots.plot_properties,
         }[kind](args.file, args.out)
     else:
         paths = plot_run(args.file, args.out)
