@@ -258,6 +258,8 @@ def ensemble(
                 w.append(res)
             ran.append(res)
         if w is None:  # the rows this call ran (a resume's earlier rows are in the file)
+            if not ran:
+                return Summary(*(np.zeros(0) for _ in Summary._fields))
             return jax.tree.map(lambda *a: np.concatenate(a), *ran)
         w.close("complete")
     except BaseException as e:

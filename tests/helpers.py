@@ -320,3 +320,13 @@ def assert_sidecar_matches(path) -> int:
             for name in ("mass", "material", "body"):
                 np.testing.assert_array_equal(fields[name], part[name][()])
     return len(frames)
+
+
+def run_once(tmp_path_factory, scenario: str, sets, name: str = "run.h5"):
+    """A complete ``jaxmpm run SCENARIO`` (``sets``: its further arguments) into a fresh
+    temporary directory: the path of its file (a module fixture's body)."""
+    from jaxmpm.cli import main
+
+    path = tmp_path_factory.mktemp(scenario) / name
+    assert main(["run", scenario, "--out", str(path), *sets]) == 0
+    return path

@@ -5,7 +5,7 @@ import json
 import h5py
 import numpy as np
 import pytest
-from helpers import assert_draws_into_the_callers_axes
+from helpers import assert_draws_into_the_callers_axes, run_once
 
 import jaxmpm.plot
 from jaxmpm.cli import main
@@ -15,9 +15,7 @@ SETS = ["--set", "count=64", "--set", "chunk=32", "--set", "t_end=4000", "--quie
 
 @pytest.fixture(scope="module")
 def orbit_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("orb") / "orbits.h5"
-    assert main(["run", "orbits", "--out", str(path), *SETS]) == 0
-    return path
+    return run_once(tmp_path_factory, "orbits", SETS, "orbits.h5")
 
 
 def test_orbits_file_layout(orbit_file):

@@ -5,7 +5,7 @@ import h5py
 import numpy as np
 import pytest
 import xarray as xr
-from helpers import assert_sidecar_matches
+from helpers import assert_sidecar_matches, run_once
 
 from jaxmpm.cli import main
 from jaxmpm.io._xdmf import sidecar_path
@@ -15,9 +15,7 @@ SETS = ["--set", "cells=8", "--set", "t_end=0.5", "--set", "frames=2", "--quiet"
 
 @pytest.fixture(scope="module")
 def disks(tmp_path_factory):
-    path = tmp_path_factory.mktemp("views") / "disks.h5"
-    assert main(["run", "disks", "--out", str(path), *SETS]) == 0
-    return path
+    return run_once(tmp_path_factory, "disks", SETS, "disks.h5")
 
 
 def test_the_sidecar_opens_in_vtk_with_every_snapshot(disks):
