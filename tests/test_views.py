@@ -1,6 +1,8 @@
 """A run file in the field's tools: its XDMF sidecar read by VTK's XDMF reader (the one
 ParaView uses), and its named dimensions read by xarray through h5netcdf."""
 
+import os
+
 import h5py
 import numpy as np
 import pytest
@@ -23,17 +25,23 @@ def test_the_sidecar_opens_in_vtk_with_every_snapshot(disks):
     assert assert_sidecar_matches(disks) == 3
 
 
-def test_a_replaced_run_takes_its_sidecar_with_it(disks, tmp_path):
-    """``--force`` over a run removes the old sidecar before the new run writes its own:
-    a stale one would name datasets of the old file."""
+def test_a_replaced_run_takes_its_sidecar_with_it(tmp_path, monkeypatch):
+    """``--force`` over a run removes the old sidecar when the new run starts, before it
+    has a snapshot of its own to describe: a stale one would name datasets of the old file.
+    The new run is interrupted before its first snapshot, so only the removal can clear it."""
+    import jaxmpm.driver
+
     out = tmp_path / "r.h5"
     assert main(["run", "disks", "--out", str(out), *SETS]) == 0
     side = sidecar_path(out)
-    with open(side, "a") as f:
-        f.write("<!-- the old run's -->")
-    assert main(["run", "disks", "--out", str(out), "--force", *SETS]) == 0
-    assert "the old run's" not in open(side).read()
-    assert_sidecar_matches(out)
+    assert os.path.exists(side)
+
+    def interrupted(setup, steps):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(jaxmpm.driver, "make_chunk", interrupted)
+    assert main(["run", "disks", "--out", str(out), "--force", *SETS]) == 130
+    assert not os.path.exists(side)
 
 
 def test_xarray_sees_named_dimensions_and_a_time_coordinate(disks):
