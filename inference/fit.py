@@ -47,7 +47,7 @@ from ._optimise import (
     progress_bar,
     require_finite,
 )
-from .losses import Weights, outcome_residuals, profiles
+from .losses import Weights, needs_flights, outcome_residuals, profiles
 from .targets import Target
 
 SPEED_SCALE = 1e3
@@ -137,9 +137,12 @@ def residual_fn(
     once, before anything is traced."""
     mode = as_mode(mode)
     control = jaxmpm.control_run(cfg)
+    flights = needs_flights(target)
 
     def f(x):
-        out = jaxmpm.simulate(with_values(base, x), cfg, mode=mode, control=control)
+        out = jaxmpm.simulate(
+            with_values(base, x), cfg, mode=mode, control=control, flights=flights
+        )
         return outcome_residuals(out, cfg, target, weights)
 
     return f
@@ -401,9 +404,9 @@ def best_trench(target: Target, cfg, base, x) -> dict[str, np.ndarray]:
     with the target (area centroids together), in the target's frame [m]."""
 
     control = jaxmpm.control_run(cfg)
-    trench = jax.jit(lambda x: jaxmpm.simulate(with_values(base, x), cfg, control=control).trench)(
-        jnp.asarray(x)
-    )
+    trench = jax.jit(
+        lambda x: jaxmpm.simulate(with_values(base, x), cfg, control=control, flights=False).trench
+    )(jnp.asarray(x))
     p = profiles(trench, cfg)
     s, w = np.asarray(p.s, np.float64), np.asarray(p.width, np.float64)
     centre = float(np.sum(s * w) / np.sum(w)) if np.sum(w) > 0 else 0.0

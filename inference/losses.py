@@ -180,6 +180,13 @@ def orbit_residuals(r, v, weight, mass, target: OrbitTarget) -> jax.Array:
     )
 
 
+def needs_flights(target: Target) -> bool:
+    """Whether the residuals against ``target`` read the debris' flights (its orbits do;
+    a trench alone does not, and ``simulate(..., flights=False)`` then traces several times
+    faster under a derivative)."""
+    return target.orbits is not None
+
+
 def outcome_residuals(
     outcome, cfg: jaxmpm.GrazingConfig, target: Target, weights: Weights = Weights()
 ) -> jax.Array:
@@ -192,6 +199,11 @@ def outcome_residuals(
         )
     if target.orbits is not None:
         e = outcome.ejecta
+        if e is None:
+            raise ValueError(
+                "target has orbits but the outcome has no ejecta: run simulate with "
+                "flights=True (the default)"
+            )
         parts.append(
             np.sqrt(weights.orbit)
             * orbit_residuals(

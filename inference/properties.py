@@ -33,7 +33,7 @@ from ._optimise import (
 from .fit import (
     check_target,
 )
-from .losses import Weights, loss
+from .losses import Weights, loss, needs_flights
 from .targets import Target
 
 #: Fittable fields: where they live in Properties, and their units.  Poisson's ratio is
@@ -168,9 +168,12 @@ def fit_properties(
     names = tuple(f"{f}:{w}" for f, w in free)
     units = tuple(FIELDS[f][1] for f, _ in free)
 
+    flights = needs_flights(target)
+
     def value(u):
         q = with_entries(start, idx, jnp.asarray(v0) * jnp.exp(u))
-        return loss(jaxmpm.simulate(params, cfg, mode=mode, properties=q), cfg, target, weights)
+        out = jaxmpm.simulate(params, cfg, mode=mode, properties=q, flights=flights)
+        return loss(out, cfg, target, weights)
 
     opt = optimizer_for("adam", learning_rate, clip, steps)
     vg, update = compiled(value, opt, "adam")

@@ -32,7 +32,7 @@ from jaxmpm.io import per_unit, product_units
 
 from .ensemble import base_params, sharded_map
 from .fit import NAMES, check_free, residual_fn, with_values
-from .losses import Weights, outcome_residuals
+from .losses import Weights, needs_flights, outcome_residuals
 from .targets import Target
 
 
@@ -209,10 +209,11 @@ def _slice_member(
     base = base_params(cfg, density, azimuth)
     control = jaxmpm.control_run(cfg)  # once, before the slice is traced
 
+    flights = needs_flights(target.tree)
+
     def f(p):
-        r = outcome_residuals(
-            jaxmpm.simulate(with_values(base, p), cfg, control=control), cfg, target.tree, weights
-        )
+        out = jaxmpm.simulate(with_values(base, p), cfg, control=control, flights=flights)
+        r = outcome_residuals(out, cfg, target.tree, weights)
         return jnp.sum(r * r)
 
     return f

@@ -114,7 +114,7 @@ class ReverseMode(AbstractMode):
 
 class Outcome(NamedTuple):
     trench: Trench
-    ejecta: Ejecta
+    ejecta: Ejecta | None  # None when simulate ran with flights=False
     budget: dict  # per MPM step: time, mass on grid / free / landed, momentum, peak
     # pressure on the grid, melted mass per material
     final: Coupled  # state at the end of the MPM phase (site frame)
@@ -147,13 +147,14 @@ def outcome(
     final: Coupled,
     control: Control,
     mode: AbstractMode = ReverseMode(),
-) -> tuple[Trench, Ejecta]:
+    flights: bool = True,
+) -> tuple[Trench, Ejecta | None]:
     """The trench (against ``control``) and the ejecta's flights from the end of the MPM
-    phase."""
-    return (
-        trench(cfg, final, start.n_patch, control),
-        ejecta(cfg, start, final, gravity_for(cfg), adjoint=mode.adjoint()),
-    )
+    phase (None with ``flights=False``)."""
+    tr = trench(cfg, final, start.n_patch, control)
+    if not flights:
+        return tr, None
+    return tr, ejecta(cfg, start, final, gravity_for(cfg), adjoint=mode.adjoint())
 
 
 def simulate(
@@ -163,6 +164,7 @@ def simulate(
     mode: AbstractMode = ReverseMode(),
     properties: Properties | None = None,
     control: Control | None = None,
+    flights: bool = True,
 ) -> Outcome:
     """The whole grazing impact as one pure function of ``params`` (see the module doc).
 
@@ -181,6 +183,11 @@ def simulate(
     but costs one tangent per parameter).  The control run then runs with them, inside this
     function (about one more MPM phase of the patch), since the patch's own settling
     depends on them; ``control`` must then be omitted.
+
+    ``flights=False`` skips the debris' free flights after the MPM phase (``ejecta`` is
+    then None): for what depends on the trench alone, such as a trench fit, whose
+    derivative then traces several times faster (the flights' diffrax solves are most of a
+    derivative's tracing; ``benchmarks/RESULTS.md``, compile times).
     """
     if properties is not None and control is not None:
         raise ValueError(
@@ -199,7 +206,7 @@ def simulate(
         control = control_run(cfg)
     elif control is None:
         control = control_surfaces(cfg, *control_final(cfg, None, mode.rule, mode.checkpoints))
-    tr, ej = outcome(cfg, start, final, control, mode)
+    tr, ej = outcome(cfg, start, final, control, mode, flights)
     return Outcome(trench=tr, ejecta=ej, budget=hist, final=final, entry_time=start.entry_time)
 
 

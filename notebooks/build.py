@@ -237,8 +237,9 @@ Valles Marineris (`inference.valles_marineris()`, 4000 km) on the paper-scale pa
         "code",
         """import inference as inf
 truth = np.array([math.radians(10.0), 10e3, cfg.nominal_mass])
+run = jax.jit(lambda p: jaxmpm.simulate(p, cfg, control=control))  # compiled once, used twice
 if SMALL:
-    out = jax.jit(lambda x: jaxmpm.simulate(inf.with_values(cfg.nominal(), x), cfg, control=control))(truth)
+    out = run(inf.with_values(cfg.nominal(), truth))
     target = inf.Target(trench=inf.from_profiles(inf.profiles(out.trench, cfg)), name="synthetic")
 else:
     target = inf.named("valles")
@@ -293,7 +294,7 @@ nearest of Phobos and Deimos in (a_eq, e, i), plus the captured mass.""",
     ),
     (
         "code",
-        """out = jax.jit(lambda p: jaxmpm.simulate(p, cfg, control=control))(res.params)
+        """out = run(res.params)
 orb = inf.Target(orbits=inf.phobos_deimos(), name="phobos-deimos")
 print("orbit loss at the fit:", float(inf.loss(out, cfg, orb)))
 print("soft captured mass:", float(out.ejecta.soft_captured_mass), "kg; target",

@@ -110,6 +110,25 @@ def test_same_config_same_result(outcome):
 
 
 @pytest.mark.slow
+def test_without_flights_the_trench_is_the_same_and_there_are_no_ejecta(outcome):
+    """``flights=False`` leaves the MPM phase and the trench as they are (bit for bit: the
+    same program up to the flights), and an orbit target refuses the flightless outcome."""
+    import inference as inf
+
+    out = jax.jit(
+        lambda p, c=jaxmpm.control_run(CFG): jaxmpm.simulate(p, CFG, control=c, flights=False)
+    )(CFG.nominal())
+    assert out.ejecta is None
+    for a, b in zip(jax.tree.leaves(outcome.trench), jax.tree.leaves(out.trench)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    trench = inf.Target(trench=inf.from_profiles(inf.profiles(out.trench, CFG)))
+    assert float(inf.loss(out, CFG, trench)) == float(inf.loss(outcome, CFG, trench))
+    assert not inf.losses.needs_flights(trench)
+    with pytest.raises(ValueError, match="flights=True"):
+        inf.loss(out, CFG, inf.Target(orbits=inf.phobos_deimos()))
+
+
+@pytest.mark.slow
 def test_the_control_run_is_shared_by_configurations_that_differ_in_the_flights(outcome):
     """Other tolerances, J2 or the capture margin change the flights only: none of them runs
     (and compiles) the control run again (the same cached object), while a field of the MPM
@@ -387,6 +406,7 @@ def test_jvp_and_grad_of_soft_measures_match_finite_differences():
             cfg,
             mode=jaxmpm.ForwardMode() if forward_mode else jaxmpm.ReverseMode(),
             control=control,
+            flights=False,  # the flights' derivatives: the soft captured mass's test
         )
         return out.trench.soft_volume / 1e12
 

@@ -78,7 +78,7 @@ def test_hydrodynamic_forward_and_reverse_gradients_agree():
 
         def f(x):
             params = jaxmpm.ImpactParams(x[0], x[1], x[2], P0.density, P0.azimuth)
-            out = jaxmpm.simulate(params, CFG, mode=mode, control=c)
+            out = jaxmpm.simulate(params, CFG, mode=mode, control=c, flights=False)
             return out.trench.soft_volume / 1e15
 
         return f

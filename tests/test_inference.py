@@ -532,7 +532,10 @@ xs = np.array([[math.radians(a), v, CFG.nominal_mass]
                for a, v in ((10, 9e3), (30, 1e4), (60, 11e3))])
 res = inf.ensemble(xs, cfg, out={out!r})  # one member after another on each device
 vm = inf.ensemble(xs, cfg, chunk=None)  # each device's share vmapped
-one = [float(jaxmpm.simulate(inf.with_values(cfg.nominal(), x), cfg).trench.volume) for x in xs]
+control = jaxmpm.control_run(cfg)
+run = jax.jit(lambda x: jaxmpm.simulate(inf.with_values(cfg.nominal(), x), cfg, control=control)
+              .trench.volume)
+one = [float(run(x)) for x in xs]  # one program, run member by member
 print(json.dumps({{"devices": jax.device_count(), "batched": res.trench_volume.tolist(),
                   "vmapped": vm.trench_volume.tolist(), "loop": one}}))
 """

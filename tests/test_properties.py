@@ -63,9 +63,9 @@ def props(f):
 
 @pytest.fixture(scope="module")
 def target():
-    out = jax.jit(lambda p, c=jaxmpm.control_run(SHORT): jaxmpm.simulate(p, SHORT, control=c))(
-        inf.with_values(SHORT.nominal(), TRUTH)
-    )
+    out = jax.jit(
+        lambda p, c=jaxmpm.control_run(SHORT): jaxmpm.simulate(p, SHORT, control=c, flights=False)
+    )(inf.with_values(SHORT.nominal(), TRUTH))
     return inf.Target(trench=inf.from_profiles(inf.profiles(out.trench, SHORT)))
 
 
@@ -78,6 +78,7 @@ def _loss(target, checkpoints=None, forward_mode=False):
             cfg,
             mode=jaxmpm.ForwardMode() if forward_mode else jaxmpm.ReverseMode(checkpoints),
             properties=props(x),
+            flights=inf.losses.needs_flights(target),
         )
         return inf.loss(out, cfg, target)
 
@@ -88,8 +89,10 @@ def _loss(target, checkpoints=None, forward_mode=False):
 def test_the_configurations_own_properties_reproduce_it():
     """With ``properties(cfg)`` the run (and its control run, now traced inside) is the
     configuration's own, to round-off."""
-    a = jax.jit(lambda p, c=jaxmpm.control_run(SHORT): jaxmpm.simulate(p, SHORT, control=c))(P0)
-    b = jax.jit(lambda p, q: jaxmpm.simulate(p, SHORT, properties=q))(P0, BASE)
+    a = jax.jit(
+        lambda p, c=jaxmpm.control_run(SHORT): jaxmpm.simulate(p, SHORT, control=c, flights=False)
+    )(P0)
+    b = jax.jit(lambda p, q: jaxmpm.simulate(p, SHORT, properties=q, flights=False))(P0, BASE)
     for k in ("depth", "smooth_depth"):
         np.testing.assert_allclose(
             getattr(b.trench, k),
