@@ -5,10 +5,11 @@
 #
 #   OUT=/tmp/device_check bash benchmarks/device_check.sh
 #
-# On 2 CPU cores it took 396-400 s; its parts' limits add up to 480 s.  It uses the machine's
-# installed JAX (with CUDA), not the versions in constraints.txt, and the repository's code
-# from the checkout (no install, no bytecode written into it).  The machine needs JAX,
-# equinox, diffrax, optax, h5py, matplotlib and pytest, and astropy: if astropy is missing,
+# On 2 CPU cores it took 396-400 s before the step profile; its parts' limits add up to
+# 540 s.  It uses the machine's installed JAX (with CUDA), not the versions in
+# constraints.txt, and the repository's code from the checkout (no install, no bytecode
+# written into it).  The machine needs JAX, equinox, diffrax, optax, h5py, matplotlib and
+# pytest, and astropy: if astropy is missing,
 # put its wheels in .whl/ at the repository's root (not to be committed) and the script
 # installs them into /tmp/site first.  To fetch them elsewhere, for a Python 3.12 machine:
 #
@@ -23,8 +24,9 @@
 #
 # What it measures goes to $OUT (default /tmp/device_check): env.txt (machine, versions, each
 # part's exit status and time), JSON lines in derivatives.json, step.json, determinism.json,
-# mpm.json, and tests.txt.  Each part has its own time limit, so that a slow part leaves the
-# others their time; a part that fails is recorded and the next one runs.
+# mpm.json, step_profile.json, and tests.txt.  Each part has its own time limit, so that a
+# slow part leaves the others their time; a part that fails is recorded and the next one
+# runs.
 set -u -o pipefail
 OUT=${OUT:-/tmp/device_check}
 mkdir -p "$OUT"
@@ -64,6 +66,10 @@ part determinism-flag 35 env XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_deterministic_o
     python3 benchmarks/determinism.py --out "$OUT/determinism.json"
 # the MUSL step at 100,000 particles (the Taichi comparison's problem, benchmarks/taichi/)
 part mpm 25 python3 benchmarks/bench_mpm.py --n 100000 --repeats 3 > "$OUT/mpm.json"
+# the grazing step by piece at 117,000 and 861,000 particles (15 and 7 km spacing):
+# where a GPU's step spends its time, and how much of it scales with the dense box
+part step-profile 60 python3 benchmarks/bench_step_profile.py --spacing 15e3 7e3 --reps 10 \
+    > "$OUT/step_profile.json"
 # correctness on the GPU, last (the longest part; what it leaves undone costs no figure
 # above): the transfers, the fused forward rule and the adjoint against JAX's own
 # derivatives, jit against eager, vmap against a loop (with pyproject's jaxtyping/beartype
