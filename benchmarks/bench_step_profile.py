@@ -85,10 +85,10 @@ def one(spacing: float, reps: int) -> dict:
             p.damage,
         ),
         "nodal_update_ms": median_ms(
-            lambda m, mom: k.grid_update(model, nodes, m, mom, mom), m, mom
+            lambda y, m, mom: k.grid_update(model, y, m, mom, mom), nodes, m, mom
         ),
         "remap_division_ms": median_ms(
-            lambda m, mom: k.nodal_velocity(model, nodes, mom, m), m, mom
+            lambda y, m, mom: k.nodal_velocity(model, y, mom, m), nodes, m, mom
         ),
     }
     idx = np.asarray(s.index).reshape(-1)
