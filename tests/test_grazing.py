@@ -33,6 +33,10 @@ from jaxmpm.constants import SI
 from jaxmpm.gravity.capture import CAPTURED, CLASS_REIMPACTED
 from jaxmpm.mpm import UniformBodyForce
 
+# one test process builds this module's fixtures once: its tests run together under
+# pytest -n (--dist loadgroup, pyproject.toml)
+pytestmark = pytest.mark.xdist_group("grazing")
+
 
 @pytest.fixture(scope="module")
 def outcome():

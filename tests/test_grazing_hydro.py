@@ -33,6 +33,11 @@ def test_initial_state_is_in_equation_of_state_equilibrium():
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-9 * float(want.max()))
 
 
+# one test process builds this module's fixtures once: its tests run together under
+# pytest -n (--dist loadgroup, pyproject.toml)
+pytestmark = pytest.mark.xdist_group("grazing_hydro")
+
+
 @pytest.fixture(scope="module")
 def outcome():
     return jaxmpm.simulate(P0, CFG, control=jaxmpm.control_run(CFG))

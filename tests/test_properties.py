@@ -61,6 +61,11 @@ def props(f):
     )
 
 
+# one test process builds this module's fixtures once: its tests run together under
+# pytest -n (--dist loadgroup, pyproject.toml)
+pytestmark = pytest.mark.xdist_group("properties")
+
+
 @pytest.fixture(scope="module")
 def target():
     out = jax.jit(

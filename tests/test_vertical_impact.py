@@ -25,6 +25,11 @@ def crater_at(pi2):
     return setup, states, vi.crater(setup, states), ref
 
 
+# one test process builds this module's fixtures once: its tests run together under
+# pytest -n (--dist loadgroup, pyproject.toml)
+pytestmark = pytest.mark.xdist_group("vertical_impact")
+
+
 @pytest.fixture(scope="module")
 def craters():
     return [crater_at(p) for p in (2.5e-3, 1e-2)]
