@@ -197,7 +197,7 @@ def outcome_residuals(
             np.sqrt(weights.trench)
             * trench_residuals(profiles(outcome.trench, cfg), target.trench).astype(jnp.float64)
         )
-    if target.orbits is not None:
+    if needs_flights(target):
         e = outcome.ejecta
         if e is None:
             raise ValueError(

@@ -14,6 +14,10 @@ from jaxmpm.mpm import Hydrodynamic
 CFG = jaxmpm.GrazingConfig().replace(**{**SMALL, "physics": "hydrodynamic"})
 P0 = CFG.nominal()
 
+# one test process builds this module's fixtures once: its tests run together under
+# pytest -n (--dist loadgroup, pyproject.toml)
+pytestmark = pytest.mark.xdist_group("grazing_hydro")
+
 
 def test_hydrodynamic_is_the_default_physics():
     assert jaxmpm.GrazingConfig().physics == "hydrodynamic"
@@ -31,11 +35,6 @@ def test_initial_state_is_in_equation_of_state_equilibrium():
     got = model.materials.eos.pressure(p.material, p.density, p.energy)
     assert float(want.max()) > 1e8
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-9 * float(want.max()))
-
-
-# one test process builds this module's fixtures once: its tests run together under
-# pytest -n (--dist loadgroup, pyproject.toml)
-pytestmark = pytest.mark.xdist_group("grazing_hydro")
 
 
 @pytest.fixture(scope="module")

@@ -66,9 +66,8 @@ def plot_ensemble_file(path, out_dir) -> list[str]:
 
 
 def plot_properties(path, out_dir) -> list[str]:
-    from matplotlib.ticker import MaxNLocator
-
     """Loss and each fitted value (relative to its start) against the iteration."""
+    from matplotlib.ticker import MaxNLocator
 
     from jaxmpm.plot import subplots
 
