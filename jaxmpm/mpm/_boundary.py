@@ -74,23 +74,42 @@ class BoxWalls(AbstractBoundary):
             self.kinds,
             f"one (low, high) pair per axis ({grid.dim})",
         )
-        keep, separate = _wall_masks(grid, self.kinds, self.layers)
-        if keep is not None:  # sticky and slip: one static per-component multiplier
-            p = p * jnp.asarray(keep, p.dtype)
-        for axis, sign, mask in separate:
-            n = np.zeros(grid.dim)
-            n[axis] = sign
-            separated = project("separate", p, jnp.asarray(n, p.dtype)[None])
-            p = jnp.where(jnp.asarray(mask)[:, None], separated, p)
-        return p
+        return apply_walls(grid, nodes, p, self.kinds, self.layers)
+
+
+def apply_walls(grid: Grid, nodes, p, kinds, layers: int):
+    """Wall conditions ``kinds`` on ``layers`` node layers at each face of the box, on the
+    nodal momentum (or velocity) ``p`` at node positions ``nodes``."""
+    keep, separate = wall_masks(grid, nodes, kinds, layers)
+    if keep is not None:  # sticky and slip: one per-component multiplier
+        p = p * jnp.asarray(keep, p.dtype)
+    for axis, sign, mask in separate:
+        n = np.zeros(grid.dim)
+        n[axis] = sign
+        separated = project("separate", p, jnp.asarray(n, p.dtype)[None])
+        p = jnp.where(jnp.asarray(mask)[:, None], separated, p)
+    return p
+
+
+def wall_masks(grid: Grid, nodes, kinds, layers):
+    """The wall nodes: a (nodes, dim) 0/1 multiplier for sticky and slip faces (None if
+    there are none), and (axis, sign, node mask) for separate faces.  Static on the dense
+    grid; on a block-sparse one, from the box coordinates of this step's rows."""
+    if not grid.block:
+        return _dense_wall_masks(grid, kinds, layers)
+    origin = jnp.asarray(grid.origin, nodes.dtype)
+    idx = jnp.rint((nodes - origin[None]) / jnp.asarray(grid.dx, nodes.dtype)).astype(jnp.int32)
+    return _masks(jnp, idx, grid, kinds, layers)
 
 
 @functools.lru_cache(maxsize=32)
-def _wall_masks(grid: Grid, kinds, layers):
-    """Static masks of the wall nodes: a (nodes, dim) 0/1 multiplier for sticky and slip
-    faces (None if there are none), and (axis, sign, node mask) for separate faces."""
+def _dense_wall_masks(grid: Grid, kinds, layers):
     idx = np.indices(grid.shape).reshape(grid.dim, -1).T
-    keep = np.ones((idx.shape[0], grid.dim))
+    return _masks(np, idx, grid, kinds, layers)
+
+
+def _masks(xp, idx, grid: Grid, kinds, layers):
+    keep = xp.ones(idx.shape, np.float32 if xp is jnp else np.float64)
     separate = []
     for axis, (low, high) in enumerate(kinds):
         for kind, sign, mask in (
@@ -98,12 +117,21 @@ def _wall_masks(grid: Grid, kinds, layers):
             (high, -1.0, idx[:, axis] > grid.cells[axis] - layers),
         ):
             if kind == "sticky":
-                keep[mask] = 0.0
+                keep = xp.where(mask[:, None], 0.0, keep)
             elif kind == "slip":
-                keep[mask, axis] = 0.0
-            elif kind == "separate" and mask.any():
+                keep = _zero_at(xp, keep, mask, axis)
+            elif kind == "separate" and (xp is jnp or mask.any()):
                 separate.append((axis, sign, mask))
-    return (None if keep.all() else keep), tuple(separate)
+    if all(kind in ("none", "separate") for pair in kinds for kind in pair):
+        keep = None
+    elif xp is np and keep.all():
+        keep = None
+    return keep, tuple(separate)
+
+
+def _zero_at(xp, keep, mask, axis):
+    column = xp.arange(keep.shape[1]) == axis
+    return xp.where(mask[:, None] & column[None], 0.0, keep)
 
 
 class ReflectingSphere(AbstractBoundary):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array
 
+from ._blocks import to_dense
 from ._kernels import accumulate as _accumulate
 from ._kernels import mass_momentum
 from ._shape import stencil
@@ -61,8 +62,11 @@ def diagnostics(model, state: State) -> dict[str, Array]:
 
 
 def nodal_mass_momentum(model, particles: Particles) -> tuple[Array, Array]:
-    """P2G of mass and momentum alone, on the grid's node shape (for tests and plots)."""
+    """P2G of mass and momentum alone, on the grid's node shape (for tests and plots;
+    a block-sparse grid's nodes outside its blocks hold zeros)."""
     g = model.grid
     s = stencil(g, particles.x)
     nodal = p2g(g, s, mass_momentum(s.N * particles.mass[:, None], particles.v))
+    if g.block:
+        nodal = to_dense(g, s.layout, nodal)
     return nodal[:, 0].reshape(g.shape), nodal[:, 1:].reshape(*g.shape, g.dim)

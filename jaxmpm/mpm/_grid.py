@@ -3,6 +3,11 @@
 Nodes sit at ``origin + dx * index``; cell ``c`` spans nodes ``c`` and ``c + 1`` along
 every axis.  A 2D grid is plane strain, or, with ``axisymmetric=True``, the meridian
 half-plane ``(r, z)`` of a body of revolution about the axis ``r = 0`` (its first axis).
+
+A grid with ``block > 0`` is *block-sparse*: its nodes live in blocks of ``block`` nodes
+along every axis, and only the blocks that particles touch hold nodal values, in at most
+``capacity`` slots (:mod:`jaxmpm.mpm._blocks`).  Positions, cells and shape functions are
+those of the same box; only the layout of the nodal arrays differs.
 """
 
 from __future__ import annotations
@@ -28,18 +33,26 @@ class Grid(eqx.Module):
             their stress carries the hoop component (all six Voigt components, ``zz``
             the hoop ``theta theta``), and the step adds the hoop strain rate ``v_r / r``
             and the hoop force; nodes on the axis have ``v_r = 0``.
+        block: nodes per block edge of a block-sparse grid; 0 for the dense box.
+        capacity: the blocks a block-sparse grid can hold (its nodal arrays have
+            ``(capacity + 1) block**dim`` rows, the last block a sink for the particles
+            off the grid); see :meth:`sparse`.
     """
 
     origin: tuple[float, ...] = eqx.field(static=True)
     dx: float = eqx.field(static=True)
     cells: tuple[int, ...] = eqx.field(static=True)
     axisymmetric: bool = eqx.field(static=True)
+    block: int = eqx.field(static=True)
+    capacity: int = eqx.field(static=True)
 
-    def __init__(self, origin, dx, cells, axisymmetric: bool = False):
+    def __init__(self, origin, dx, cells, axisymmetric: bool = False, block=0, capacity=0):
         self.origin = tuple(float(o) for o in origin)
         self.dx = float(dx)
         self.cells = tuple(int(c) for c in cells)
         self.axisymmetric = bool(axisymmetric)
+        self.block = int(block)
+        self.capacity = int(capacity)
 
     def __check_init__(self):
         require(len(self.origin) in (2, 3), "grid dimension", len(self.origin), "2 or 3")
@@ -59,6 +72,9 @@ class Grid(eqx.Module):
                 self.origin[0],
                 "0 (the axis r = 0 on the first row of nodes)",
             )
+        require(self.block in (0, 2, 4, 8), "grid block", self.block, "0 (dense), 2, 4 or 8 nodes")
+        if self.block:
+            require(self.capacity >= 1, "grid capacity", self.capacity, "an integer >= 1 [blocks]")
 
     @property
     def dim(self) -> int:
@@ -76,8 +92,37 @@ class Grid(eqx.Module):
         return tuple(c + 1 for c in self.cells)
 
     @property
+    def blocks(self) -> tuple[int, ...]:
+        """Blocks per axis of a block-sparse grid (the box's nodes, rounded up)."""
+        return tuple(-(-n // self.block) for n in self.shape)
+
+    @property
     def num_nodes(self) -> int:
+        """Rows of the nodal arrays: the box's nodes, or a block-sparse grid's slots."""
+        if self.block:
+            return (self.capacity + 1) * self.block**self.dim
         return int(np.prod(self.shape))
+
+    @property
+    def num_dense(self) -> int:
+        """Nodes of the box."""
+        return int(np.prod(self.shape))
+
+    def sparse(self, x, block: int = 4, headroom: float = 2.0) -> Grid:
+        """This box as a block-sparse grid for particles at ``x``: room for ``headroom``
+        times the blocks they touch now (at least one more), so that the material can
+        spread before the run stops on a full grid (checked in the run)."""
+        from ._blocks import count_blocks
+
+        require(headroom >= 1, "grid headroom", headroom, ">= 1")
+        dense = Grid(self.origin, self.dx, self.cells, self.axisymmetric, block, 1)
+        used = count_blocks(dense, np.asarray(x))
+        capacity = max(int(np.ceil(headroom * used)), used + 1)
+        return Grid(self.origin, self.dx, self.cells, self.axisymmetric, block, capacity)
+
+    def dense(self) -> Grid:
+        """The same box with every node stored."""
+        return Grid(self.origin, self.dx, self.cells, self.axisymmetric)
 
     @property
     def upper(self) -> tuple[float, ...]:

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._boundary import _wall_masks
+from ._boundary import apply_walls
 from ._reference import deepest, filled, isotropic, node_volumes
 from .constitutive import voigt_to_tensor
 
@@ -149,7 +149,7 @@ def constrain(model, nodes, p):
     """The boundary conditions on nodal momentum (or velocity); on an axisymmetric grid
     first the axis condition ``v_r = 0`` at ``r = 0``."""
     if model.grid.axisymmetric:  # the axis is a slip wall on the first row of nodes
-        p = p * jnp.asarray(_wall_masks(model.grid, AXIS, 1)[0], p.dtype)
+        p = apply_walls(model.grid, nodes, p, AXIS, 1)
     for b in model.boundaries:
         p = b.apply_grid(model.grid, nodes, p)
     return p

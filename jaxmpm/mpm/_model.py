@@ -11,6 +11,7 @@ import numpy as np
 from jaxtyping import Array
 
 from ..errors import ConfigError, require
+from ._blocks import count_blocks
 from ._boundary import AbstractBoundary
 from ._forces import AbstractBodyForce, UniformBodyForce
 from ._grid import Grid
@@ -73,6 +74,13 @@ class MPM(eqx.Module):
             "reference",
             self.reference,
             "None or a jaxmpm.mpm reference object: ColumnReference(...), RadialReference(...)",
+        )
+        require(
+            self.reference is None or not self.grid.block,
+            "reference",
+            self.reference,
+            "None on a block-sparse grid (the well-balanced assembly reads the dense box's "
+            "columns; use grid.dense())",
         )
         require(self.dt > 0 and np.isfinite(self.dt), "dt", self.dt, "a finite number > 0 [s]")
         require(self.mass_cutoff >= 0, "mass_cutoff", self.mass_cutoff, ">= 0 [kg]")
@@ -149,6 +157,15 @@ def mpm_model(
         raise ConfigError(
             f"particle {i} at {np.asarray(particles.x[i]).tolist()} is outside the "
             f"grid: must lie in {list(grid.origin)} .. {list(grid.upper)} [m]"
+        )
+    if grid.block:
+        used = count_blocks(grid, np.asarray(particles.x))
+        require(
+            used <= grid.capacity,
+            "grid capacity",
+            grid.capacity,
+            f">= {used} blocks, the blocks that the particles touch at the start "
+            "(Grid.sparse(x, headroom=...) sizes it)",
         )
     limit = stable_dt(grid, materials, particles, MAX_COURANT)
     if dt is None:

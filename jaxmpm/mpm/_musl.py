@@ -42,13 +42,15 @@ import jax
 import jax.numpy as jnp
 
 from . import _kernels as k
-from ._shape import Stencil, stencil
+from ._shape import Stencil, node_positions, stencil
 from ._state import Particles, State
 from ._transfer import g2p, p2g
 
 
-def active_stencil(s: Stencil, active) -> Stencil:
-    """Zero weights for inactive particles: they neither give to the grid nor take."""
+def active_stencil(grid, x, active) -> Stencil:
+    """The stencil of a step: zero weights for inactive particles (they neither give to
+    the grid nor take), and on a block-sparse grid the blocks of the active ones."""
+    s = stencil(grid, x, active)
     if active is None:
         return s
     return s._replace(N=k.keep(active, s.N, 0.0), dN=k.keep(active, s.dN, 0.0))
@@ -66,7 +68,7 @@ class Primal:
     def start(self, p: Particles, active, step):
         """The stencil and the particle fields the step reads: ``s, N, grad N, x, v, m, V,
         sigma, e, D``."""
-        s = active_stencil(stencil(self.model.grid, p.x), active)
+        s = active_stencil(self.model.grid, p.x, active)
         return s, s.N, s.dN, p.x, p.v, p.mass, p.volume, p.stress, p.energy, p.damage
 
     def apply(self, f, *args):
@@ -112,7 +114,7 @@ def sequence(model, state: State, active, ev) -> tuple[tuple, dict[str, Any]]:
     step = state.step
     p = state.particles
     s, N, G, x, v, m_p, V, S, E, D = ev.start(p, active, step)
-    nodes = g.node_positions(p.x.dtype).reshape(-1, d)
+    nodes = node_positions(g, s, p.x.dtype)
     material = p.material
     Nm = ev.apply(k.nodal_mass, N, m_p)
 

@@ -15,12 +15,13 @@ to zero (Chen & Brannon 2002, SAND2002-0482, section 2).
 from __future__ import annotations
 
 import itertools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from . import _blocks
 from ._grid import Grid
 
 
@@ -36,9 +37,12 @@ class Stencil(NamedTuple):
     Computed once per step and shared by every transfer of that step.
     """
 
-    index: Int[Array, "n k"]  # flat node index
+    index: Int[Array, "n k"]  # row of the node in the nodal arrays
     N: Float[Array, "n k"]  # N_ip
     dN: Float[Array, "n k dim"]  # grad N_ip [1/m]
+    #: where the blocks of a block-sparse grid live this step (:mod:`._blocks`); None on
+    #: the dense grid, whose rows are the nodes' flat index
+    layout: Any = None
 
 
 def _factors(grid: Grid, x):
@@ -62,11 +66,12 @@ def _others(dim, *skip):
     return [d for d in range(dim) if d not in skip]
 
 
-def stencil(grid: Grid, x: Float[Array, "n dim"]) -> Stencil:
+def stencil(grid: Grid, x: Float[Array, "n dim"], active=None) -> Stencil:
     """Bilinear (2D) / trilinear (3D) shape functions of particles at ``x``.
 
     Particles outside the grid are clamped to its boundary cells; callers check
-    :meth:`Grid.contains` and stop the run where that matters.
+    :meth:`Grid.contains` and stop the run where that matters.  On a block-sparse grid the
+    blocks are those that the ``active`` particles touch (all of them if None).
     """
     dim = grid.dim
     base, fac, dfac = _factors(grid, x)
@@ -75,10 +80,20 @@ def stencil(grid: Grid, x: Float[Array, "n dim"]) -> Stencil:
     dN = jnp.stack(
         [dfac[..., k] * jnp.prod(fac[..., _others(dim, k)], axis=-1) for k in range(dim)], axis=-1
     )
-    strides = np.cumprod((1,) + grid.shape[:0:-1])[::-1].astype(np.int32)  # C order
     node = base[:, None, :] + stencil_offsets(dim)[None]
+    if grid.block:
+        index, layout = _blocks.assign(grid, node, active)
+        return Stencil(index=index, N=N, dN=dN, layout=layout)
+    strides = np.cumprod((1,) + grid.shape[:0:-1])[::-1].astype(np.int32)  # C order
     index = jnp.sum(node * strides[None, None], axis=-1, dtype=jnp.int32)
     return Stencil(index=index, N=N, dN=dN)
+
+
+def node_positions(grid: Grid, s: Stencil, dtype) -> Float[Array, "nodes dim"]:
+    """Positions [m] of the rows of the nodal arrays of a step on stencil ``s``."""
+    if grid.block:
+        return _blocks.positions(grid, s.layout, dtype)
+    return grid.node_positions(dtype).reshape(-1, grid.dim)
 
 
 def hessian_pairs(dim: int) -> list[tuple[int, int]]:

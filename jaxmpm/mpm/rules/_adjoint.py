@@ -36,7 +36,7 @@ import jax.numpy as jnp
 
 from .._kernels import keep, materialise
 from .._musl import Primal, active_stencil, sequence
-from .._shape import hessian_apply, stencil, stencil_hessian_pairs
+from .._shape import hessian_apply, stencil_hessian_pairs
 from .._state import Particles, State
 from .._transfer import g2p, p2g
 from ..constitutive import voigt_to_tensor
@@ -102,7 +102,7 @@ class _Recorded(Primal):
 
     def start(self, p, active, step):
         g = self.model.grid
-        s = active_stencil(stencil(g, p.x), active)
+        s = active_stencil(g, p.x, active)
         # H's independent entries only: 3 of 9 per particle-node to store and read back
         # (value and gradient of 20 steps at 12,000 particles 18.3 -> 18.0 ms a step,
         # measured together; marginal, and the largest array materialised here is a third

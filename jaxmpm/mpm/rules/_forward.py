@@ -50,7 +50,7 @@ from jax.custom_derivatives import SymbolicZero
 from .. import _kernels as k
 from .._kernels import keep, materialise
 from .._musl import active_stencil, finish, sequence
-from .._shape import stencil, stencil_hessian
+from .._shape import stencil_hessian
 from .._state import State
 from .._transfer import g2p, g2p_last, p2g, p2g_last, pack, unpack
 from ..constitutive import voigt_to_tensor
@@ -245,7 +245,7 @@ class _Tangents:
     def start(self, p, active, step):
         dx, dv, dm, dV, dS, dE, dD = self.t
         g = self.model.grid
-        s = active_stencil(stencil(g, p.x), active)
+        s = active_stencil(g, p.x, active)
         H = stencil_hessian(g, p.x)
         if active is not None:
             H = keep(active, H, 0.0)
