@@ -324,6 +324,16 @@ BAD_RUNS = [
         "physics",
         id="unknown-physics",
     ),
+    pytest.param(
+        ["run", "grazing-mars", "--out", OUT, "--set", "grid_block=3"],
+        "grid_block = 3 is invalid: must be -1, 0, 2, 4 or 8",
+        id="grid-block",
+    ),
+    pytest.param(
+        ["run", "grazing-mars", "--out", OUT, "--set", "grid_headroom=0.5"],
+        "grid_headroom = 0.5 is invalid: must be >= 1",
+        id="grid-headroom",
+    ),
 ]
 
 

@@ -432,11 +432,14 @@ def test_jvp_and_grad_of_soft_measures_match_finite_differences():
 
 @pytest.mark.slow
 def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, capsys):
+    """A run, and the same run interrupted and resumed on the block-sparse grid: the same
+    numbers to the last bit (the two grids sum the same contributions in the same order)."""
     sets = [a for s in SMALL_SETS for a in ("--set", s)]
     full = tmp_path / "full.h5"
     assert main(["run", "grazing-mars", "--out", str(full), *sets, "--quiet"]) == 0
     # interrupt after the first chunk, then resume
     part = tmp_path / "part.h5"
+    sets += ["--set", "grid_block=4"]
     import jaxmpm.io as io
 
     original = io.GrazingWriter.append_chunk
@@ -457,6 +460,8 @@ def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, 
     assert main(["run", "grazing-mars", "--out", str(part), "--resume", "--quiet"]) == 0
     with h5py.File(full) as a, h5py.File(part) as b:
         assert b.attrs["status"] == "complete"
+        assert a["grid"].attrs["block"] == 0 and b["grid"].attrs["block"] == 4
+        assert 0 < np.max(b["budget/grid_blocks"][()]) <= b["grid"].attrs["capacity"]
         for key in (
             "outcome/trench/depth",
             "outcome/ejecta/r",
@@ -468,6 +473,9 @@ def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, 
         ca, cb = jaxmpm.io.latest_checkpoint(a), jaxmpm.io.latest_checkpoint(b)
         for key in ("x", "stress", "energy", "phase"):
             assert np.array_equal(ca[key][()], cb[key][()]), key
+    capsys.readouterr()
+    assert main(["info", str(part)]) == 0
+    assert "grid:        block-sparse, blocks of 4^3 nodes: at most" in capsys.readouterr().out
     # the sidecars: every snapshot of each file (the resumed one's rewound and rewritten)
     assert assert_sidecar_matches(full) == assert_sidecar_matches(part) > 2
     tree = xr.open_datatree(part, engine="h5netcdf", phony_dims="access")

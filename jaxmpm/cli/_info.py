@@ -191,6 +191,12 @@ def _info_grazing(path, f) -> int:
         f"cores {cfg['cores']}"
     )
     b = f["budget"]
+    ga = f["grid"].attrs
+    if int(ga.get("block", 0)) and "grid_blocks" in b and len(b["grid_blocks"]):
+        print(
+            f"grid:        block-sparse, blocks of {int(ga['block'])}^3 nodes: at most "
+            f"{int(np.max(b['grid_blocks'][:]))} of its {int(ga['capacity'])} blocks in use"
+        )
     if "time" in b:
         i = -1
         total = float(b["mass_on_grid"][0] + b["mass_free"][0] + b["mass_landed"][0])

@@ -47,6 +47,8 @@ class Discretisation:
     mpm_duration: float = 600.0  # [s]
     courant: float = 0.3
     dtype: str = "float32"
+    block: int = 0  # nodes per block edge of a block-sparse MPM grid; 0: the dense box
+    headroom: float = 2.0  # a block-sparse grid's capacity over the blocks used at the start
 
     def __post_init__(self):
         require(
@@ -61,6 +63,8 @@ class Discretisation:
         require(self.mpm_duration > 0, "mpm_duration", self.mpm_duration, "> 0 [s]")
         require(0 < self.courant <= 1, "courant", self.courant, "in (0, 1]")
         require(self.dtype in ("float32", "float64"), "dtype", self.dtype, "float32 or float64")
+        require(self.block in (0, 2, 4, 8), "block", self.block, "0 (dense), 2, 4 or 8 nodes")
+        require(self.headroom >= 1, "headroom", self.headroom, ">= 1")
 
     @property
     def dx(self) -> float:

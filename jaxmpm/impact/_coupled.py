@@ -34,6 +34,7 @@ from ..mpm import (
     ReflectingSphere,
     State,
     kdk,
+    stencil,
     step,
 )
 from ._config import GrazingConfig
@@ -243,6 +244,8 @@ def budget(c: Coupled, model: MPM | None = None) -> dict[str, Array]:
         rows["melted_mass"] = jnp.sum(
             jnp.where(melted[:, None] & (p.material[:, None] == ids[None]), m[:, None], 0.0), 0
         )
+        if model.grid.block:  # how full the block-sparse grid is
+            rows["grid_blocks"] = stencil(model.grid, p.x, on).layout.count
     return rows
 
 

@@ -104,13 +104,26 @@ def footprint(cfg) -> tuple[float, float]:
         max(cfg.width, 2 * r_i) + pad,
         max(cfg.discretisation.height, entry + 2 * r_i) + sum(cfg.layer_thicknesses) + sag + pad,
     )
-    return particles, math.prod(float(math.ceil(e / dx) + 1) for e in extent)
+    b = cfg.discretisation.block
+    if not b:
+        return particles, math.prod(float(math.ceil(e / dx) + 1) for e in extent)
+    # a block-sparse grid: the capacity of grid_for, from a shell of the layers' thickness
+    # that crosses up to two more block layers than it fills, and the impactor
+    span = b * dx
+    shell = (
+        (cfg.length / span + 2) * (cfg.width / span + 2) * (sum(cfg.layer_thicknesses) / span + 3)
+    )
+    edge = (2 * r_i / dx + 3) / b + 2  # grid_for's count, bounded in floats (inf, not
+    impactor = edge * edge * edge  # an OverflowError, for absurd spacings)
+    return particles, (cfg.discretisation.headroom * shell + impactor + 1) * b * b * b
 
 
 @functools.lru_cache(maxsize=8)
 def grid_for(cfg) -> Grid:
     """A grid covering the patch, the impactor at zone entry (nominal parameters) and
-    ``height`` above the surface, with ``margin`` free cells."""
+    ``height`` above the surface, with ``margin`` free cells; block-sparse with
+    ``discretisation.block`` (its capacity ``headroom`` times the patch's blocks, plus the
+    most an impactor of the nominal size can touch)."""
     p = patch(cfg)
     dx = cfg.discretisation.dx
     r_i = (3 * cfg.nominal_mass / (4 * math.pi * cfg.nominal_density)) ** (1 / 3)
@@ -121,7 +134,13 @@ def grid_for(cfg) -> Grid:
     lo = lo - (cfg.discretisation.margin + 0.5) * dx
     hi = hi + (cfg.discretisation.margin + 0.5) * dx
     cells = np.ceil((hi - lo) / dx).astype(int)
-    return Grid(tuple(lo), dx, tuple(int(c) for c in cells))
+    grid = Grid(tuple(lo), dx, tuple(int(c) for c in cells))
+    b = cfg.discretisation.block
+    if not b:
+        return grid
+    patch_grid = grid.sparse(p.x, b, cfg.discretisation.headroom)
+    impactor = (-(-(math.ceil(2 * r_i / dx) + 2) // b) + 1) ** 3
+    return Grid(grid.origin, dx, grid.cells, block=b, capacity=patch_grid.capacity + impactor)
 
 
 def lithostatic(depth, n, rho, thickness, nu, xp=np):

@@ -257,6 +257,7 @@ class GrazingWriter(_RunFile):
         "momentum": "kg m/s",
         "peak_pressure": "Pa",
         "melted_mass": "kg",
+        "grid_blocks": "1",
     }
     CHECKPOINT = ("x", "v", "mass", "volume", "stress", "material", "energy", "damage")
     CHECKPOINT_UNITS = {
@@ -284,7 +285,12 @@ class GrazingWriter(_RunFile):
         self.expected = {"/budget": steps_total + 1, "/snapshots": int(setup.frames) + 1}
         g = f.create_group("grid")
         g.attrs.update(
-            origin=model.grid.origin, dx=model.grid.dx, cells=model.grid.cells, units="m"
+            origin=model.grid.origin,
+            dx=model.grid.dx,
+            cells=model.grid.cells,
+            block=model.grid.block,
+            capacity=model.grid.capacity,
+            units="m",
         )
         mat = f.create_group("materials")
         mat.attrs["names"] = list(model.materials.names)

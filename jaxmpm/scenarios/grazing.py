@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from typing import Any, NamedTuple
@@ -52,6 +53,12 @@ class GrazingSetup(NamedTuple):
 #: nodes: 0.85 GB) and of spacing = 18 km (65,503 particles, 521k nodes: 1.08 GB), each
 #: rate alone explaining the difference.
 BYTES_PER_PARTICLE, BYTES_PER_NODE = 4096, 600
+
+#: ``grid_block = -1``: the block-sparse grid (blocks of 4^3 nodes) where the dense box would
+#: have more than this many nodes.  Measured side by side (``benchmarks/bench_sparse.py``),
+#: the coupled step on blocks of 4^3 against the dense box: 0.93x at 66k nodes (12k
+#: particles), 1.09x at 175k (34k), 1.10x at 692k (117k).
+AUTO_BLOCK, SPARSE_FROM_NODES = -1, 100_000
 
 
 def memory_limit() -> float:
@@ -137,9 +144,14 @@ def _build(c) -> GrazingSetup:
             mpm_duration=c["mpm_duration"],
             courant=c["courant"],
             dtype=c["dtype"],
+            block=max(c["grid_block"], 0),
+            headroom=c["grid_headroom"],
         ),
         flight=FlightConfig(t_end=c["t_end"], j2=c["j2"], margin_capture=c["capture_margin"]),
     )
+    if c["grid_block"] == AUTO_BLOCK and footprint(cfg)[1] > SPARSE_FROM_NODES:
+        d = dataclasses.replace(cfg.discretisation, block=4)
+        cfg = dataclasses.replace(cfg, discretisation=d)
     require_fits(cfg)
     params = impact_params(
         math.radians(c["angle"]), c["speed"], mass, density, math.radians(c["azimuth"])
@@ -230,6 +242,26 @@ GRAZING = register(
             positive("zone_radius", 150e3, "m", "collision zone radius about the contact point"),
             positive("mpm_duration", 600.0, "s", "duration of the MPM phase"),
             Parameter("courant", 0.3, "", "Courant number", "in (0, 1]", lambda v: 0 < v <= 1),
+            Parameter(
+                "grid_block",
+                AUTO_BLOCK,
+                "-",
+                "MPM grid: 0 the dense box; 2, 4 or 8 block-sparse with blocks of this many "
+                "nodes per edge (only the blocks that particles touch are stored); -1 "
+                f"blocks of 4 where the dense box would have more than {SPARSE_FROM_NODES:,} "
+                "nodes (where they are faster), else dense",
+                "-1, 0, 2, 4 or 8",
+                lambda v: v in (AUTO_BLOCK, 0, 2, 4, 8),
+            ),
+            Parameter(
+                "grid_headroom",
+                2.0,
+                "",
+                "block-sparse grid: capacity over the patch's blocks at the start (a run that "
+                "fills it stops with the reason)",
+                ">= 1",
+                lambda v: v >= 1,
+            ),
             Parameter(
                 "t_end",
                 SI["phobos_month"],
