@@ -8,6 +8,7 @@ normal velocity component (``slip``, which is what the reference's ``bc_v`` does
     python benchmarks/bench_mpm.py --n 100000 --grad          # reverse + forward mode
     python benchmarks/bench_mpm.py --n 10000 --taichi         # also run the Taichi reference
     python benchmarks/bench_mpm.py --n 10000 --crosscheck ti.npz   # compare final positions
+    python benchmarks/bench_mpm.py --n 10000 100000 --block 0 4   # dense and block-sparse
 
 Prints one JSON line per measurement; ``benchmarks/RESULTS.md`` records them with the
 machine and the command.
@@ -53,7 +54,7 @@ def hydrodynamic(bc, dtype):
     return jaxmpm.mpm.Hydrodynamic(eos, mu, strength=strength, melt_energy=1e6)
 
 
-def build(bc, n, checks, sort, dtype="float32", physics="elastic"):
+def build(bc, n, checks, sort, dtype="float32", physics="elastic", block=0):
 
     import jaxmpm
 
@@ -70,6 +71,8 @@ def build(bc, n, checks, sort, dtype="float32", physics="elastic"):
         else hydrodynamic(bc, dtype)
     )
     p = jaxmpm.particles(x, v, mass, vol, dtype=dtype)
+    if block:  # the cube fills the box's middle: room for every block it can reach
+        grid = grid.sparse(p.x, block, headroom=4.0)
     walls = jaxmpm.BoxWalls((("slip", "slip"),) * 3, layers=bc.BOUND)
     model = jaxmpm.mpm_model(
         grid,
@@ -107,13 +110,13 @@ def memory(fn, *args):
     return int(m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes)
 
 
-def bench_forward(bc, n, steps, repeats, checks, sort, physics="elastic"):
+def bench_forward(bc, n, steps, repeats, checks, sort, physics="elastic", block=0):
     import equinox as eqx
     import jax
 
     import jaxmpm
 
-    model, state = build(bc, n, checks, sort, physics=physics)
+    model, state = build(bc, n, checks, sort, physics=physics, block=block)
     run = eqx.filter_jit(lambda m, s: jaxmpm.repeated(lambda c: jaxmpm.step(m, c), steps)(s))
     t0 = time.perf_counter()
     jax.block_until_ready(run(model, state))
@@ -125,6 +128,8 @@ def bench_forward(bc, n, steps, repeats, checks, sort, physics="elastic"):
         "physics": physics,
         "n": n,
         "grid": bc.GRID,
+        "block": block,
+        "grid_rows": model.grid.num_nodes,
         "steps": steps,
         "checks": checks,
         "sorted": sort,
@@ -243,6 +248,13 @@ def main():
         help="material models to time in turn (hydrodynamic: Tillotson, strength, melting, "
         "artificial viscosity and internal energy)",
     )
+    ap.add_argument(
+        "--block",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="grids to time in turn: 0 the dense box, 2/4/8 block-sparse with that block size",
+    )
     ap.add_argument("--taichi", action="store_true", help="run the Taichi reference too")
     ap.add_argument(
         "--taichi-python",
@@ -268,10 +280,18 @@ def main():
     info = bc.machine_info()
     for n in args.n:
         for physics in args.physics:
-            rec, out = bench_forward(
-                bc, n, args.steps, args.repeats, not args.no_checks, not args.unsorted, physics
-            )
-            print(json.dumps({**rec, **info}), flush=True)
+            for block in args.block:
+                rec, out = bench_forward(
+                    bc,
+                    n,
+                    args.steps,
+                    args.repeats,
+                    not args.no_checks,
+                    not args.unsorted,
+                    physics,
+                    block,
+                )
+                print(json.dumps({**rec, **info}), flush=True)
         if args.crosscheck:
             ref = np.load(args.crosscheck)
             if int(ref["n"]) == n and int(ref["steps"]) == args.steps:

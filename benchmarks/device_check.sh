@@ -5,8 +5,8 @@
 #
 #   OUT=/tmp/device_check bash benchmarks/device_check.sh
 #
-# On 2 CPU cores it took 396-400 s before the step profile; its parts' limits add up to
-# 540 s.  It uses the machine's installed JAX (with CUDA), not the versions in
+# On 2 CPU cores it took 396-400 s before the step profiles; its parts' limits add up to
+# 580 s.  It uses the machine's installed JAX (with CUDA), not the versions in
 # constraints.txt, and the repository's code from the checkout (no install, no bytecode
 # written into it).  The machine needs JAX, equinox, diffrax, optax, h5py, matplotlib and
 # pytest, and astropy: if astropy is missing,
@@ -24,9 +24,9 @@
 #
 # What it measures goes to $OUT (default /tmp/device_check): env.txt (machine, versions, each
 # part's exit status and time), JSON lines in derivatives.json, step.json, determinism.json,
-# mpm.json, step_profile.json, and tests.txt.  Each part has its own time limit, so that a
-# slow part leaves the others their time; a part that fails is recorded and the next one
-# runs.
+# mpm.json, step_profile.json, sparse.json, and tests.txt.  Each part has its own time
+# limit, so that a slow part leaves the others their time; a part that fails is recorded
+# and the next one runs.
 set -u -o pipefail
 OUT=${OUT:-/tmp/device_check}
 mkdir -p "$OUT"
@@ -68,13 +68,16 @@ part determinism-flag 35 env XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_deterministic_o
 part mpm 25 python3 benchmarks/bench_mpm.py --n 100000 --repeats 3 > "$OUT/mpm.json"
 # the grazing step by piece at 117,000 and 861,000 particles (15 and 7 km spacing):
 # where a GPU's step spends its time, and how much of it scales with the dense box
-part step-profile 60 python3 benchmarks/bench_step_profile.py --spacing 15e3 7e3 --reps 10 \
+part step-profile 50 python3 benchmarks/bench_step_profile.py --spacing 15e3 7e3 --reps 10 \
     > "$OUT/step_profile.json"
+# the same step on the block-sparse grid against the dense box, side by side
+part sparse 50 python3 benchmarks/bench_sparse.py --spacing 15e3 7e3 --block 4 8 --reps 5 \
+    > "$OUT/sparse.json"
 # correctness on the GPU, last (the longest part; what it leaves undone costs no figure
 # above): the transfers, the fused forward rule and the adjoint against JAX's own
 # derivatives, jit against eager, vmap against a loop (with pyproject's jaxtyping/beartype
 # checks where the image has beartype; without them, not failing on the missing module)
 nocheck=$(python3 -c "import beartype" 2>/dev/null || echo "-o addopts=-ra")
 part tests 150 python3 -m pytest -q -p no:cacheprovider $nocheck tests/test_transfer.py \
-    tests/test_forward.py tests/test_adjoint.py tests/test_jit_vmap.py 2>&1 | tee "$OUT/tests.txt"
+    tests/test_forward.py tests/test_adjoint.py tests/test_jit_vmap.py tests/test_blocks.py 2>&1 | tee "$OUT/tests.txt"
 exit 0
