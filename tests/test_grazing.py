@@ -378,7 +378,9 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
 
 @pytest.mark.slow
 def test_vmap_equals_loop():
-    cfg = CFG.replace(mpm_duration=15.0)
+    """On the block-sparse grid, whose layout then differs between the batch's members
+    (the ensembles in test_inference run on the dense one)."""
+    cfg = CFG.replace(mpm_duration=15.0, block=4)
     base = cfg.nominal()
     speeds = jnp.asarray([9e3, 11e3])
 
@@ -398,7 +400,8 @@ def test_vmap_equals_loop():
 
 @pytest.mark.slow
 def test_jvp_and_grad_of_soft_measures_match_finite_differences():
-    cfg = CFG.replace(mpm_duration=15.0)
+    """On the block-sparse grid (the inference tests' derivatives run on the dense one)."""
+    cfg = CFG.replace(mpm_duration=15.0, block=4)
     base = cfg.nominal()
 
     control = jaxmpm.control_run(cfg)
