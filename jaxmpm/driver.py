@@ -271,6 +271,7 @@ def run_grazing(
     if resume:
         _check_checkpoint(out, c.state.particles)  # before the file is touched
         writer = GrazingWriter.reopen(out)
+        writer.resized(model_for(cfg).grid, setup.config)  # a new headroom, if any
     elif out:
         writer = GrazingWriter(out, setup, scenario, __version__, model_for(cfg), start, n)
     else:

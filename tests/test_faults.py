@@ -345,6 +345,10 @@ def test_from_refuses_another_scenario_and_resume_refuses_case_files(done, tmp_p
     assert "holds a 'disks' run" in one_line(capsys)
     assert main(["run", "grazing-mars", "--resume", "--config", "c.toml", "--out", str(done)]) == 2
     assert "invalid with --resume" in one_line(capsys)
+    resume = ["run", "grazing-mars", "--resume", "--out", str(done), "--set", "angle=5"]
+    assert main(resume) == 2
+    line = one_line(capsys)
+    assert "--set angle is invalid with --resume" in line and "grid_headroom" in line
 
 
 def test_load_gives_a_typed_run_whose_snapshots_run_on(done):

@@ -460,10 +460,16 @@ def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, 
     with h5py.File(part) as f:
         assert f.attrs["status"] == "interrupted" and "outcome" not in f
         assert 0 < int(f.attrs["steps_done"]) < int(f.attrs["steps_total"])
-    assert main(["run", "grazing-mars", "--out", str(part), "--resume", "--quiet"]) == 0
+    with h5py.File(part) as f:
+        capacity = int(f["grid"].attrs["capacity"])
+    # resumed with room for more blocks (what a run that filled its grid does)
+    resume = ["run", "grazing-mars", "--out", str(part), "--resume", "--quiet"]
+    assert main([*resume, "--set", "grid_headroom=3"]) == 0
     with h5py.File(full) as a, h5py.File(part) as b:
         assert b.attrs["status"] == "complete"
         assert a["grid"].attrs["block"] == 0 and b["grid"].attrs["block"] == 4
+        assert b["grid"].attrs["capacity"] > capacity
+        assert json.loads(b["config"].attrs["config_json"])["grid_headroom"] == 3.0
         assert 0 < np.max(b["budget/grid_blocks"][()]) <= b["grid"].attrs["capacity"]
         for key in (
             "outcome/trench/depth",

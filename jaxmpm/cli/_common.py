@@ -64,11 +64,12 @@ def _finished_any(path) -> bool:
     return True
 
 
-def guarded(call, out: str, kept: str) -> int:
+def guarded(call, out: str, kept: str, hints=()) -> int:
     """Run the long job ``call()`` (it returns the exit status): SIGTERM ends it like
     Ctrl-C, and an interruption (status 130) or a failure (status 1) is one line on stderr
-    saying what ``out`` keeps (``kept``), never a traceback.  Bad input (ConfigError)
-    passes through to :func:`main` (status 2)."""
+    saying what ``out`` keeps (``kept``), never a traceback; ``hints`` are ``(words, what to
+    do)`` pairs added to a failure whose reason contains the words.  Bad input
+    (ConfigError) passes through to :func:`main` (status 2)."""
     import threading
 
     # handlers can only be installed from the main thread
@@ -95,7 +96,9 @@ def guarded(call, out: str, kept: str) -> int:
     except ConfigError:
         raise
     except Exception as e:
-        print(f"jaxmpm: failed: {reason(e)} ({what_is_kept()})", file=sys.stderr)
+        why = reason(e)
+        why += "".join(f"; {hint}" for words, hint in hints if words in why)
+        print(f"jaxmpm: failed: {why} ({what_is_kept()})", file=sys.stderr)
         return 1
     finally:
         warnings.showwarning = shown

@@ -21,6 +21,11 @@ from ._plot import cmd_plot
 EXIT_BROKEN_PIPE = 128 + 13
 
 
+#: what ``--set`` may change on ``--resume``: a block-sparse grid's capacity, for a run that
+#: stopped on a full grid (the layout of the nodal arrays, not the numbers)
+RESUMABLE = ("grid_headroom",)
+
+
 def _resume_config(args, scenario) -> dict:
     """The configuration stored in an interrupted run file, for ``--resume``."""
     from ..io import latest_checkpoint, read
@@ -30,10 +35,13 @@ def _resume_config(args, scenario) -> dict:
             f"--resume is invalid for scenario {scenario.name!r}: only "
             "grazing-mars runs can be resumed"
         )
-    if args.set:
+    sets = parse_sets(args.set)
+    other = sorted(set(sets) - set(RESUMABLE))
+    if other:
         raise ConfigError(
-            "--set is invalid with --resume: the run continues with the "
-            "configuration stored in its file"
+            f"--set {other[0]} is invalid with --resume: the run continues with the "
+            f"configuration stored in its file (only {', '.join(RESUMABLE)} may change: "
+            "the grid's room, which does not change the numbers)"
         )
     with read(args.out, name="--out") as f:
         if f.attrs.get("scenario") != scenario.name:
@@ -50,7 +58,7 @@ def _resume_config(args, scenario) -> dict:
                 f"--out = {args.out!r} is invalid for --resume: it has no "
                 "checkpoint (interrupted before the first chunk)"
             )
-        return scenario.config(json.loads(f["config"].attrs["config_json"]))
+        return scenario.config({**json.loads(f["config"].attrs["config_json"]), **sets})
 
 
 def _toml_value(v) -> str:
@@ -172,7 +180,13 @@ def cmd_run(args) -> int:
         print(f"wrote {args.out}")
         return 0
 
-    return guarded(job, args.out, "every finished chunk (its status says interrupted or failed)")
+    full = (
+        "than its capacity",
+        f"continue with a larger one: jaxmpm run {scenario.name} --out {args.out} --resume "
+        "--set grid_headroom=...",
+    )
+    kept = "every finished chunk (its status says interrupted or failed)"
+    return guarded(job, args.out, kept, hints=(full,) if scenario.kind == "grazing" else ())
 
 
 def cmd_fit(args) -> int:

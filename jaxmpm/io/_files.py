@@ -271,6 +271,14 @@ class GrazingWriter(_RunFile):
         "damage": "1",
     }
 
+    def resized(self, grid, config: dict) -> None:
+        """On a resume with a new grid capacity: ``/grid``'s ``capacity`` and the stored
+        configuration say what the rest of the run uses."""
+        self.f["grid"].attrs["capacity"] = grid.capacity
+        for k, v in config.items():
+            self.f["config"].attrs[k] = v
+        self.f["config"].attrs["config_json"] = json.dumps(config, sort_keys=True)
+
     def __init__(self, path, setup, scenario: str, version: str, model, start, steps_total):
         super().__init__(path, "grazing", scenario, version, setup.config)
         f = self.f
