@@ -58,6 +58,8 @@ def assign(grid: Grid, node, active) -> tuple[Int[Array, "n k"], Layout]:
     else:
         flat_alloc = flat
     used = jnp.zeros(total, bool).at[flat_alloc.reshape(-1)].set(True, mode="drop")
+    if grid.particle_axis is not None:  # one layout for every device's particles
+        used = grid.total(used.astype(jnp.int32)) > 0
     count = jnp.sum(used, dtype=jnp.int32)
     slot = jnp.where(used, jnp.cumsum(used, dtype=jnp.int32) - 1, grid.capacity)
     slot = jnp.minimum(slot, grid.capacity)  # past the capacity: the sink (and the check)

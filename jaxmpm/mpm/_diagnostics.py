@@ -50,14 +50,16 @@ def total_mass(state: State) -> Array:
 def diagnostics(model, state: State) -> dict[str, Array]:
     """What is recorded every step: time [s], kinetic, strain and internal energy [J],
     total mass [kg] (scalars) and momentum [kg m/s] (a ``(dim,)`` vector); per metre of
-    thickness in 2D."""
+    thickness in 2D; over every device's particles where they are split
+    (``grid.particle_axis``)."""
+    t = model.grid.total  # over the devices that share the particles, if any
     return {
         "time": state.time,
-        "kinetic_energy": kinetic_energy(state),
-        "strain_energy": strain_energy(model, state),
-        "internal_energy": internal_energy(state),
-        "momentum": momentum(state),
-        "mass": total_mass(state),
+        "kinetic_energy": t(kinetic_energy(state)),
+        "strain_energy": t(strain_energy(model, state)),
+        "internal_energy": t(internal_energy(state)),
+        "momentum": t(momentum(state)),
+        "mass": t(total_mass(state)),
     }
 
 

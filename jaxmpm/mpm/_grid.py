@@ -37,6 +37,11 @@ class Grid(eqx.Module):
         capacity: the blocks a block-sparse grid can hold (its nodal arrays have
             ``(capacity + 1) block**dim`` rows, the last block a sink for the particles
             off the grid); see :meth:`sparse`.
+        particle_axis: the name of a mesh axis over which the particles are split, for one
+            simulation run inside ``jax.shard_map`` over several devices (each device its
+            share of the particles and the whole grid: every transfer to the grid, the
+            block layout and the step's checks sum over the axis); None on one device.
+            See :meth:`over`.
     """
 
     origin: tuple[float, ...] = eqx.field(static=True)
@@ -45,14 +50,25 @@ class Grid(eqx.Module):
     axisymmetric: bool = eqx.field(static=True)
     block: int = eqx.field(static=True)
     capacity: int = eqx.field(static=True)
+    particle_axis: str | None = eqx.field(static=True)
 
-    def __init__(self, origin, dx, cells, axisymmetric: bool = False, block=0, capacity=0):
+    def __init__(
+        self,
+        origin,
+        dx,
+        cells,
+        axisymmetric: bool = False,
+        block=0,
+        capacity=0,
+        particle_axis=None,
+    ):
         self.origin = tuple(float(o) for o in origin)
         self.dx = float(dx)
         self.cells = tuple(int(c) for c in cells)
         self.axisymmetric = bool(axisymmetric)
         self.block = int(block)
         self.capacity = int(capacity)
+        self.particle_axis = particle_axis
 
     def __check_init__(self):
         require(len(self.origin) in (2, 3), "grid dimension", len(self.origin), "2 or 3")
@@ -115,14 +131,44 @@ class Grid(eqx.Module):
         from ._blocks import count_blocks
 
         require(headroom >= 1, "grid headroom", headroom, ">= 1")
-        dense = Grid(self.origin, self.dx, self.cells, self.axisymmetric, block, 1)
-        used = count_blocks(dense, np.asarray(x))
+        probe = Grid(self.origin, self.dx, self.cells, self.axisymmetric, block, 1)
+        used = count_blocks(probe, np.asarray(x))
         capacity = max(int(np.ceil(headroom * used)), used + 1)
-        return Grid(self.origin, self.dx, self.cells, self.axisymmetric, block, capacity)
+        return Grid(
+            self.origin,
+            self.dx,
+            self.cells,
+            self.axisymmetric,
+            block,
+            capacity,
+            self.particle_axis,
+        )
 
     def dense(self) -> Grid:
         """The same box with every node stored."""
-        return Grid(self.origin, self.dx, self.cells, self.axisymmetric)
+        return Grid(self.origin, self.dx, self.cells, self.axisymmetric, 0, 0, self.particle_axis)
+
+    def over(self, particle_axis: str | None) -> Grid:
+        """This grid for particles split over the mesh axis ``particle_axis`` (None: one
+        device)."""
+        return Grid(
+            self.origin,
+            self.dx,
+            self.cells,
+            self.axisymmetric,
+            self.block,
+            self.capacity,
+            particle_axis,
+        )
+
+    def total(self, x, op: str = "sum"):
+        """``x`` summed (``op="sum"``) or maximised (``"max"``) over the devices that share
+        the particles; ``x`` itself on one device."""
+        if self.particle_axis is None:
+            return x
+        import jax
+
+        return (jax.lax.psum if op == "sum" else jax.lax.pmax)(x, self.particle_axis)
 
     @property
     def upper(self) -> tuple[float, ...]:

@@ -213,6 +213,7 @@ MAX_COURANT = 1.0
 def check(model, p: Particles, active=None) -> Particles:
     """Stop the run (under jit, vmap and grad) on NaN, a CFL violation or a lost particle
     (with ``active``: the CFL condition over the active particles, and no lost particles)."""
+    g = model.grid
     finite = (
         jnp.all(jnp.isfinite(p.x))
         & jnp.all(jnp.isfinite(p.v))
@@ -220,8 +221,13 @@ def check(model, p: Particles, active=None) -> Particles:
         & jnp.all(jnp.isfinite(p.energy))
     )
     v = p.v if active is None else jnp.where(active[:, None], p.v, 0.0)
-    courant = model.dt * signal_speed(model.materials, v, p, active) / model.grid.dx
-    inside = jnp.all(model.grid.contains(p.x)) if active is None else jnp.asarray(True)
+    speed = signal_speed(model.materials, v, p, active)
+    speed = g.total(jax.lax.stop_gradient(speed), "max")  # a check: nothing to differentiate
+    courant = model.dt * speed / g.dx
+    inside = jnp.all(g.contains(p.x)) if active is None else jnp.asarray(True)
+    if g.particle_axis is not None:  # every device stops alike
+        finite = g.total((~finite).astype(jnp.int32)) == 0
+        inside = g.total((~inside).astype(jnp.int32)) == 0
     # three separate checks rather than one branched check: under vmap a branched check
     # reports the message of the first batch member, which may be a healthy one
     x = eqx.error_if(

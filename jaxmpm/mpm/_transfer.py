@@ -23,7 +23,8 @@ def p2g(grid: Grid, s: Stencil, values: Float[Array, "n k c"]) -> Float[Array, "
     """
     c = values.shape[-1]
     out = jnp.zeros((grid.num_nodes, c), values.dtype)
-    return out.at[s.index.reshape(-1)].add(values.reshape(-1, c), mode="promise_in_bounds")
+    out = out.at[s.index.reshape(-1)].add(values.reshape(-1, c), mode="promise_in_bounds")
+    return grid.total(out)  # over the devices that share the particles, if any
 
 
 def g2p(s: Stencil, nodal: Float[Array, "nodes c"]) -> Float[Array, "n k c"]:

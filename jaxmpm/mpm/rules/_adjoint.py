@@ -83,6 +83,16 @@ def _dot(a, b):
     return functools.reduce(jnp.add, [a[..., c] * b[..., c] for c in range(a.shape[-1])])
 
 
+def _shared(grid, ct):
+    """The model's cotangents from a piece on the nodes, where the particles are split over
+    devices (``grid.particle_axis``): every device computes the whole grid, and so the
+    whole cotangent, which the devices' sum would count once per device."""
+    if grid.particle_axis is None:
+        return ct
+    n = jax.lax.psum(1, grid.particle_axis)
+    return jax.tree.map(lambda c: c / n, ct)
+
+
 def _add(a, b):
     """Sum of two cotangent trees of the model's arrays (``None`` where not an array)."""
     return jax.tree.map(lambda x, y: x + y, a, b)
@@ -163,7 +173,7 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
     gv_b = jnp.stack([_dot(L_b[:, None, a], G) for a in range(d)], -1)  # (n, k, d)
     # the gather of the remapped velocities -> a scatter of their cotangents
     ar_b, mom2_b, m_b = remap_pull(p2g(g, s, gv_b))
-    d_ar = _add(d_ar, ar_b)
+    d_ar = _add(d_ar, _shared(g, ar_b))
     # the remap's scatter -> a gather
     gm = g2p(s, materialise(step, mom2_b))  # (n, k, d)
     v2_b = v_o + jnp.sum(Nm[..., None] * gm, 1)
@@ -176,7 +186,7 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
     # the G2P gather -> a scatter
     nodal_b = p2g(g, s, N[..., None] * av_b[:, None])
     ar_b, m_b2, mom_b, fn_b, *ref_b = grid_pull((nodal_b[:, :d], nodal_b[:, d:]))
-    d_ar = _add(d_ar, ar_b)
+    d_ar = _add(d_ar, _shared(g, ar_b))
     N_rb = G_rb = V_rb = x_rb = 0.0
     if ref_b:  # the hydrostatic reference's scatter -> a gather, then its pullback
         ar_b, N_rb, G_rb, V_rb, x_rb = rec.pulls["reference"](g2p(s, materialise(step, ref_b[0])))

@@ -1,0 +1,77 @@
+"""One MPM simulation over several devices (``jaxmpm.mpm.over_devices``): the shared cube
+problem (``benchmarks/taichi/taichi_problem.py``, float32, 64^3 box) with its particles
+split over 1, 2, 4 and 8 devices.
+
+    python benchmarks/bench_parallel.py --n 100000 --devices 1 2 4 8 --block 0 4
+
+On a machine with one CPU the devices are forced (``--xla_force_host_platform_device_count``,
+set here before JAX starts): they share the same cores, so the figures show the overhead
+of the sums over devices (an all-reduce of every transfer), not a speed-up. On a machine
+with several GPUs the same command measures the strong scaling. One JSON line per device
+count and grid: the median time of one step (a compiled loop of 20 steps), and the largest
+difference of the positions against the one-device run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, default=100_000)
+    ap.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4, 8])
+    ap.add_argument("--block", type=int, nargs="+", default=[0, 4])
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    # host devices for a CPU-only machine (the flag does nothing to GPUs)
+    flag = f"--xla_force_host_platform_device_count={max(args.devices)}"
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
+    import equinox as eqx
+    import jax
+    import numpy as np
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import bench_mpm
+
+    import jaxmpm
+
+    bc = bench_mpm.load_problem(bench_mpm.DEFAULT_REF)
+    n = args.n - args.n % max(args.devices)  # a multiple of every device count
+    for block in args.block:
+        model, state = bench_mpm.build(bc, n, True, True, block=block)
+
+        def run(m, s):
+            return jaxmpm.repeated(lambda c: jaxmpm.mpm.step(m, c), args.steps)(s)
+
+        ref = None
+        for k in args.devices:
+            devices = jax.devices()[:k]
+            f = eqx.filter_jit(lambda m, s, d=devices: jaxmpm.mpm.over_devices(run, m, s, d))
+            out = jax.block_until_ready(f(model, state))
+            times = []
+            for _ in range(args.repeats):
+                t = time.perf_counter()
+                jax.block_until_ready(f(model, state))
+                times.append(time.perf_counter() - t)
+            x = np.asarray(out.particles.x)
+            ref = x if ref is None else ref
+            rec = {
+                "n": n,
+                "block": block,
+                "devices": k,
+                "platform": devices[0].platform,
+                "ms_per_step": round(1e3 * statistics.median(times) / args.steps, 3),
+                "max_dx_vs_first_m": float(np.max(np.abs(x - ref))),
+            }
+            print(json.dumps(rec), flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
