@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
@@ -43,7 +44,7 @@ def main():
     import jaxmpm
 
     bc = bench_mpm.load_problem(bench_mpm.DEFAULT_REF)
-    n = args.n - args.n % max(args.devices)  # a multiple of every device count
+    n = args.n - args.n % math.lcm(*args.devices)  # a multiple of every device count
     for block in args.block:
         model, state = bench_mpm.build(bc, n, True, True, block=block)
 

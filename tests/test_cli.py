@@ -289,8 +289,12 @@ def test_plot_figures_draw_into_the_callers_axes(run_file, figure, n):
 OUT = "{out}"  # replaced by a path in the test's empty tmp_path
 
 
+def run_with(scenario, *sets):
+    return ["run", scenario, "--out", OUT, "--quiet", *(a for kv in sets for a in ("--set", kv))]
+
+
 def run_disks(*sets):
-    return ["run", "disks", "--out", OUT, "--quiet", *(a for kv in sets for a in ("--set", kv))]
+    return run_with("disks", *sets)
 
 
 BAD_RUNS = [
@@ -315,22 +319,22 @@ BAD_RUNS = [
     pytest.param(["run", "disks", "--out"], "--out", id="out-without-value"),
     pytest.param(["frobnicate"], "frobnicate", id="unknown-command"),
     pytest.param(
-        ["run", "grazing-mars", "--out", OUT, "--set", "viscosity_linear=-1"],
+        run_with("grazing-mars", "viscosity_linear=-1"),
         "viscosity_linear = -1.0 is invalid: must be >= 0",
         id="negative-viscosity",
     ),
     pytest.param(
-        ["run", "grazing-mars", "--out", OUT, "--set", "physics=hydro"],
+        run_with("grazing-mars", "physics=hydro"),
         "physics",
         id="unknown-physics",
     ),
     pytest.param(
-        ["run", "grazing-mars", "--out", OUT, "--set", "grid_block=3"],
+        run_with("grazing-mars", "grid_block=3"),
         "grid_block = 3 is invalid: must be -1, 0, 2, 4 or 8",
         id="grid-block",
     ),
     pytest.param(
-        ["run", "grazing-mars", "--out", OUT, "--set", "grid_headroom=0.5"],
+        run_with("grazing-mars", "grid_headroom=0.5"),
         "grid_headroom = 0.5 is invalid: must be >= 1",
         id="grid-headroom",
     ),

@@ -12,7 +12,10 @@ those of the same box; only the layout of the nodal arrays differs.
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -131,43 +134,24 @@ class Grid(eqx.Module):
         from ._blocks import count_blocks
 
         require(headroom >= 1, "grid headroom", headroom, ">= 1")
-        probe = Grid(self.origin, self.dx, self.cells, self.axisymmetric, block, 1)
-        used = count_blocks(probe, np.asarray(x))
+        used = count_blocks(dataclasses.replace(self, block=block, capacity=1), np.asarray(x))
         capacity = max(int(np.ceil(headroom * used)), used + 1)
-        return Grid(
-            self.origin,
-            self.dx,
-            self.cells,
-            self.axisymmetric,
-            block,
-            capacity,
-            self.particle_axis,
-        )
+        return dataclasses.replace(self, block=block, capacity=capacity)
 
     def dense(self) -> Grid:
         """The same box with every node stored."""
-        return Grid(self.origin, self.dx, self.cells, self.axisymmetric, 0, 0, self.particle_axis)
+        return dataclasses.replace(self, block=0, capacity=0)
 
     def over(self, particle_axis: str | None) -> Grid:
         """This grid for particles split over the mesh axis ``particle_axis`` (None: one
         device)."""
-        return Grid(
-            self.origin,
-            self.dx,
-            self.cells,
-            self.axisymmetric,
-            self.block,
-            self.capacity,
-            particle_axis,
-        )
+        return dataclasses.replace(self, particle_axis=particle_axis)
 
     def total(self, x, op: str = "sum"):
         """``x`` summed (``op="sum"``) or maximised (``"max"``) over the devices that share
         the particles; ``x`` itself on one device."""
         if self.particle_axis is None:
             return x
-        import jax
-
         return (jax.lax.psum if op == "sum" else jax.lax.pmax)(x, self.particle_axis)
 
     @property
