@@ -1,18 +1,21 @@
-"""One MPM simulation over several devices (``jaxmpm.mpm.over_devices``): the particles
-split over 2, 4 and 8 forced CPU devices (``--xla_force_host_platform_device_count=8`` in
-``XLA_FLAGS``, in a subprocess: the flag must be set before JAX starts) against the
-one-device run.
+"""One MPM simulation over several devices: the particles split over 2, 4 and 8 forced CPU
+devices (``jaxmpm.mpm.over_devices``), and the grid cut into 2, 4 and 8 slabs along x with
+each device its slab's particles (``jaxmpm.mpm.over_slabs``), against the one-device run
+(``--xla_force_host_platform_device_count=8`` in ``XLA_FLAGS``, in a subprocess: the flag
+must be set before JAX starts).
 
-Only the order of the additions changes (each transfer is summed over the devices), so the
-forward run agrees to round-off: asserted to 1e-12 m after 30 steps of a 3D elastic box
-with walls of every kind and gravity, in float64 (measured 2.2e-16 .. 4.4e-16 m), on the
-dense grid over 2, 4 and 8 devices and on the block-sparse one over 8. The derivatives
-over 4 devices (JAX's reverse mode, the fused adjoint and the fused forward rule), with
-respect to the particles' velocities and to every parameter of the model (E, nu, rho,
-gravity), against JAX's own on one device: to 1e-10 relative (measured 8e-16). The check
-can fail: with the fused adjoint's division of the nodes' share of the parameters'
-cotangents by the device count taken out, its gravity cotangent comes out 4 times too
-large (asserted).
+Only the order of the additions changes (each transfer is summed over the devices, or over
+the nodes that neighbouring slabs share), so the forward run agrees to round-off: asserted
+to 1e-12 m after 30 steps of a 3D elastic box with walls of every kind and gravity, in
+float64 (measured 0 .. 4.4e-16 m), on the dense grid over 2, 4 and 8 devices and on the
+block-sparse one over 8; over 8 slabs of 2 cells, 52 of the 640 particles change slab, so
+they migrate. The derivatives over 4 devices or slabs (JAX's reverse mode, the fused
+adjoint; the fused forward rule over 4 devices and 8 slabs), with respect to the particles'
+velocities and to every parameter of the model (E, nu, rho, gravity), against JAX's own on
+one device: to 1e-10 relative (measured 0 .. 1.0e-15). The checks can fail: with the fused
+adjoint's division of the nodes' share of the parameters' cotangents by the device count
+taken out, its gravity cotangent comes out 4 times too large, and with the nodes that two
+slabs share counted on both, twice (asserted).
 """
 
 import json
@@ -86,11 +89,56 @@ def jvp(rule, f):
 ref = grad(M.Autodiff(), run)
 for rule in (M.Autodiff(), M.FusedAdjoint()):
     out["grad"][type(rule).__name__] = rel(grad(rule, on(4)), ref)
-_adjoint._shared = lambda grid, ct: ct  # the check can fail: without the division
+nodal = _adjoint._nodal
+_adjoint._nodal = lambda grid, pull, ct: pull(ct)  # the check can fail: without the division
 bad = grad(M.FusedAdjoint(), on(4))[0].body_force.value[2]
 out["undivided_gravity_ratio"] = float(bad / ref[0].body_force.value[2])
+_adjoint._nodal = nodal
 one = jvp(M.Autodiff(), run)
 out["jvp"]["FusedForward"] = abs(jvp(M.FusedForward(), on(4)) - one) / abs(one)
+
+# the domain decomposition: slabs of 8, 4 and 2 cells along x, particles migrating
+def slabs(ndev):
+    return lambda m, s: M.over_slabs(m, s, 30, jax.devices()[:ndev])
+
+def dense(rule):
+    model, state = build(0, rule)
+    return eqx.partition(model, eqx.is_inexact_array) + (state,)
+
+model, state = build(0)
+x = jax.jit(run)(model, state).particles.x
+base = lambda x: np.floor((np.asarray(x[:, 0]) + 1.0) / 0.125) // 2
+out["crossed"] = int(np.sum(base(x) != base(state.particles.x)))
+out["slab_x"] = {{}}
+for ndev in (2, 8):
+    y = jax.jit(lambda m: slabs(ndev)(m, state))(model).particles.x
+    out["slab_x"][ndev] = float(jnp.max(jnp.abs(y - x)))
+for rule in (M.Autodiff(), M.FusedAdjoint()):
+    ar, st, state = dense(rule)
+    g = jax.grad(lambda a, v: loss(slabs(4), a, st, state, v), argnums=(0, 1))
+    out["grad"]["slabs/" + type(rule).__name__] = rel(jax.jit(g)(ar, state.particles.v), ref)
+ar, st, state = dense(M.FusedForward())
+t = (jax.tree.map(jnp.ones_like, ar), jnp.ones_like(state.particles.v))
+go = lambda: jax.jvp(lambda a, v: loss(slabs(8), a, st, state, v), (ar, state.particles.v), t)
+out["jvp"]["slabs/FusedForward"] = abs(float(jax.jit(go)()[1]) - one) / abs(one)
+# the check can fail: the shared nodes counted on both devices
+_adjoint.owned = lambda grid, dtype: jnp.ones(grid.num_nodes, dtype)
+ar, st, state = dense(M.FusedAdjoint())
+g = jax.grad(lambda a: loss(slabs(8), a, st, state, state.particles.v))
+bad = jax.jit(g)(ar).body_force.value[2]
+out["slab_doubled_gravity_ratio"] = float(bad / ref[0].body_force.value[2])
+
+# a slab that fills up stops the run with the reason: a block, half in each of two slabs
+# that hold 16 particles each, moving across x
+grid = M.Grid((0.0, 0.0), 1.0, (8, 4))
+p = M.particles(M.lattice((2.25, 1.25), (5.9, 2.9), 0.5), jnp.asarray([20.0, 0.0]), 1.0, 0.25)
+model = M.mpm_model(grid, M.LinearElastic(1e4, 0.3, 1.0), p, courant=0.5)
+try:
+    end = M.over_slabs(model, M.init_state(p), 10, jax.devices()[:2], capacity=16)
+    jax.block_until_ready(end)
+    out["overflow"] = "ran"
+except Exception as e:
+    out["overflow"] = str(e)
 print(json.dumps(out))
 """
 
@@ -109,6 +157,12 @@ def test_one_run_over_2_4_and_8_devices_equals_the_one_device_run():
     assert max(r["grad"].values()) < 1e-10, r["grad"]
     assert max(r["jvp"].values()) < 1e-10, r["jvp"]
     np.testing.assert_allclose(r["undivided_gravity_ratio"], 4.0, rtol=1e-6)
+    assert r["crossed"] > 20  # particles do migrate between the 8 devices' slabs
+    assert max(r["slab_x"].values()) < 1e-12, r["slab_x"]
+    # every node counted once: with 2-cell slabs every node lies in two devices' boxes, so
+    # counted on both, the gravity cotangent comes out twice too large
+    np.testing.assert_allclose(r["slab_doubled_gravity_ratio"], 2.0, rtol=1e-6)
+    assert "more particles in one slab than its capacity (16)" in r["overflow"], r["overflow"]
 
 
 def test_a_particle_count_that_the_devices_do_not_divide_is_refused():
@@ -121,3 +175,21 @@ def test_a_particle_count_that_the_devices_do_not_divide_is_refused():
     devices = [jax.devices()[0]] * 3
     with pytest.raises(ConfigError, match="particle count = 20 is invalid: must be a multiple"):
         M.over_devices(lambda m, s: s, model, M.init_state(p), devices)
+
+
+def test_slabs_that_the_grid_or_the_capacity_cannot_hold_are_refused():
+    import jax
+
+    grid = M.Grid((0.0, 0.0), 1.0, (8, 8))
+    x = M.lattice((0.5, 0.5), (3.0, 2.5), 0.5)  # 5 x 4 particles in cells 0 .. 2
+    p = M.particles(x, np.zeros(2), np.ones(len(x)), np.full(len(x), 0.25))
+    model, state = M.mpm_model(grid, M.LinearElastic(1e4, 0.3, 1.0), p), M.init_state(p)
+    cpu = jax.devices()[0]
+    for devices, match in (
+        (3, r"grid cells\[0\] = 8 is invalid: must be a multiple of the slab \(device\) count 3"),
+        (8, r"grid cells\[0\] = 8 is invalid: .* at least 2 cells per slab"),
+    ):
+        with pytest.raises(ConfigError, match=match):
+            M.over_slabs(model, state, 1, [cpu] * devices)
+    with pytest.raises(ConfigError, match="slab capacity = 9 is invalid: must be >= 20 particles"):
+        M.over_slabs(model, state, 1, [cpu] * 2, capacity=9)

@@ -32,6 +32,7 @@ from ._model import step as step
 from ._musl import MAX_COURANT as MAX_COURANT
 from ._musl import signal_speed as signal_speed
 from ._parallel import over_devices as over_devices
+from ._parallel import over_slabs as over_slabs
 from ._reference import AbstractReference as AbstractReference
 from ._reference import ColumnReference as ColumnReference
 from ._reference import RadialReference as RadialReference

@@ -94,8 +94,9 @@ def apply_walls(grid: Grid, nodes, p, kinds, layers: int):
 def wall_masks(grid: Grid, nodes, kinds, layers):
     """The wall nodes: a (nodes, dim) 0/1 multiplier for sticky and slip faces (None if
     there are none), and (axis, sign, node mask) for separate faces.  Static on the dense
-    grid; on a block-sparse one, from the box coordinates of this step's rows."""
-    if not grid.block:
+    grid; on a block-sparse one or a device's slab, from the box coordinates of this
+    step's rows."""
+    if not (grid.block or grid.slabs):
         return _dense_wall_masks(grid, kinds, layers)
     origin = jnp.asarray(grid.origin, nodes.dtype)
     idx = jnp.rint((nodes - origin[None]) / jnp.asarray(grid.dx, nodes.dtype)).astype(jnp.int32)

@@ -45,6 +45,11 @@ class Grid(eqx.Module):
             share of the particles and the whole grid: every transfer to the grid, the
             block layout and the step's checks sum over the axis); None on one device.
             See :meth:`over`.
+        slabs: with ``particle_axis``, the number of slabs (one per device) into which the
+            box is cut along its first axis, for a domain decomposition: each device holds
+            the nodes of its slab and one more layer on either side, and the particles
+            whose cell lies in its slab (:mod:`jaxmpm.mpm._slabs`); 0 for the particle
+            decomposition with the grid whole on each device.
     """
 
     origin: tuple[float, ...] = eqx.field(static=True)
@@ -54,6 +59,7 @@ class Grid(eqx.Module):
     block: int = eqx.field(static=True)
     capacity: int = eqx.field(static=True)
     particle_axis: str | None = eqx.field(static=True)
+    slabs: int = eqx.field(static=True)
 
     def __init__(
         self,
@@ -64,6 +70,7 @@ class Grid(eqx.Module):
         block=0,
         capacity=0,
         particle_axis=None,
+        slabs=0,
     ):
         self.origin = tuple(float(o) for o in origin)
         self.dx = float(dx)
@@ -72,6 +79,7 @@ class Grid(eqx.Module):
         self.block = int(block)
         self.capacity = int(capacity)
         self.particle_axis = particle_axis
+        self.slabs = int(slabs)
 
     def __check_init__(self):
         require(len(self.origin) in (2, 3), "grid dimension", len(self.origin), "2 or 3")
@@ -94,6 +102,16 @@ class Grid(eqx.Module):
         require(self.block in (0, 2, 4, 8), "grid block", self.block, "0 (dense), 2, 4 or 8 nodes")
         if self.block:
             require(self.capacity >= 1, "grid capacity", self.capacity, "an integer >= 1 [blocks]")
+        if self.slabs:
+            require(
+                self.cells[0] % self.slabs == 0 and self.cells[0] >= 2 * self.slabs,
+                "grid cells[0]",
+                self.cells[0],
+                f"a multiple of the slab (device) count {self.slabs} with at least 2 cells "
+                "per slab (one slab's stencils reach one node into each neighbour)",
+            )
+            require(self.block == 0, "grid block over slabs", self.block, "0 (dense slabs)")
+            require(self.particle_axis is not None, "grid particle_axis", None, "a mesh axis")
 
     @property
     def dim(self) -> int:
@@ -116,11 +134,20 @@ class Grid(eqx.Module):
         return tuple(-(-n // self.block) for n in self.shape)
 
     @property
+    def box(self) -> tuple[int, ...]:
+        """Nodes per axis of the dense nodal box that one device holds: the grid's, or
+        one slab's with a layer of nodes on either side (``slabs``)."""
+        if self.slabs:
+            return (self.cells[0] // self.slabs + 2,) + self.shape[1:]
+        return self.shape
+
+    @property
     def num_nodes(self) -> int:
-        """Rows of the nodal arrays: the box's nodes, or a block-sparse grid's slots."""
+        """Rows of the nodal arrays: the box's nodes (one slab's), or a block-sparse
+        grid's slots."""
         if self.block:
             return (self.capacity + 1) * self.block**self.dim
-        return int(np.prod(self.shape))
+        return int(np.prod(self.box))
 
     @property
     def num_dense(self) -> int:
@@ -142,10 +169,11 @@ class Grid(eqx.Module):
         """The same box with every node stored."""
         return dataclasses.replace(self, block=0, capacity=0)
 
-    def over(self, particle_axis: str | None) -> Grid:
+    def over(self, particle_axis: str | None, slabs: int = 0) -> Grid:
         """This grid for particles split over the mesh axis ``particle_axis`` (None: one
-        device)."""
-        return dataclasses.replace(self, particle_axis=particle_axis)
+        device), with the grid whole on every device or, with ``slabs``, cut into that many
+        slabs along its first axis."""
+        return dataclasses.replace(self, particle_axis=particle_axis, slabs=slabs)
 
     def total(self, x, op: str = "sum"):
         """``x`` summed (``op="sum"``) or maximised (``"max"``) over the devices that share

@@ -1,5 +1,6 @@
-"""One MPM simulation over several devices: the particles split among them, the grid whole
-on each (a particle decomposition with a replicated grid).
+"""One MPM simulation over several devices: the particles split among them with the grid
+whole on each (:func:`over_devices`, a particle decomposition), or the grid cut into slabs
+with each device its slab's particles (:func:`over_slabs`, a domain decomposition).
 
 Inside ``jax.shard_map`` over a one-dimensional mesh, each device holds its share of the
 particles and the whole grid (dense or block-sparse). Each transfer to the grid is summed
@@ -14,8 +15,16 @@ device.
 
 What this buys is memory per device for the particles (most of a run's memory), not for
 the grid: a block-sparse grid keeps that small. Particles never move between devices, so
-nothing needs migrating; the price is an all-reduce of every transfer, where a domain
-decomposition would exchange only the slabs' halos.
+nothing needs migrating; the price is an all-reduce of every transfer.
+
+The domain decomposition (:mod:`jaxmpm.mpm._slabs`) cuts the box along its first axis into
+one slab per device.  Each device holds the nodes of its slab (and a layer on either side)
+and the particles whose cell lies in it, in a static number of slots (its *capacity*; the
+empty slots are inactive copies of a particle, so that every number in them stays finite).
+A transfer exchanges only the two node layers that neighbouring boxes share (collective
+permutes), and after each step the particles that crossed into a neighbour's slab move to
+it (a particle moves less than a cell per step, and a slab is at least two cells, so only
+to a neighbour).  Memory per device then scales with its slab, grid and particles alike.
 """
 
 from __future__ import annotations
@@ -24,11 +33,14 @@ from collections.abc import Callable
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from ..errors import require
-from ._model import MPM
+from ._model import MPM, step
+from ._shape import base_cell
+from ._slabs import owner
 from ._state import State
 
 #: The mesh axis's name.
@@ -71,3 +83,122 @@ def over_devices(
         check_vma=False,
     )
     return f(arrays, state)
+
+
+def over_slabs(
+    model: MPM, state: State, steps: int, devices=None, capacity: int | None = None
+) -> State:
+    """``steps`` MPM steps of ``state`` as one simulation with the grid cut into one slab
+    per device along its first axis (all of this process's devices if None), each device
+    stepping the particles in its slab; the same as ``steps`` calls of
+    :func:`jaxmpm.mpm.step` on one device, to round-off, with the particles in their
+    original order.  jit, ``grad`` and ``jvp`` apply, with every derivative rule.
+
+    ``capacity`` is the particles one device can hold (default: twice the most that any
+    slab holds at the start, at most all of them); the grid's first axis must have at
+    least two cells per device and a multiple of the device count (both checked before
+    anything compiles).  A step after which more particles are in one slab than its
+    capacity stops with the reason, as does a particle that leaves the grid."""
+    devices = list(jax.local_devices() if devices is None else devices)
+    nd, n = len(devices), state.particles.count
+    require(model.reference is None, "reference state over slabs", model.reference, "None")
+    require(steps >= 0, "steps", steps, "an integer >= 0")
+    grid = model.grid.over(AXIS, nd)  # checks the slabs' size
+
+    def slabs_of(x):
+        return owner(grid, base_cell(grid, x)[0][:, 0])
+
+    try:  # before anything compiles, where the positions are known
+        with jax.ensure_compile_time_eval():
+            counts = np.bincount(np.asarray(slabs_of(jnp.asarray(state.particles.x))), None, nd)
+    except jax.errors.TracerArrayConversionError:  # traced positions: checked in the run
+        require(capacity is not None, "slab capacity", None, "a particle count under jit")
+    else:
+        most = int(counts.max())
+        capacity = min(n, 2 * most) if capacity is None else int(capacity)
+        require(
+            capacity >= most,
+            "slab capacity",
+            capacity,
+            f">= {most} particles, the most that one slab holds at the start",
+        )
+    # each device's particles, then padding: inactive copies of particle 0
+    own = slabs_of(state.particles.x)
+    take = jnp.stack([jnp.nonzero(own == r, size=capacity, fill_value=0)[0] for r in range(nd)])
+    held = jnp.sum(own[None] == jnp.arange(nd)[:, None], axis=1)
+    slot = jnp.arange(capacity)[None] < held[:, None]
+    ids = jnp.where(slot, take, n).astype(jnp.int32).reshape(-1)
+    particles = jax.tree.map(lambda a: a[take.reshape(-1)], state.particles)
+    arrays, static = eqx.partition(eqx.tree_at(lambda m: m.grid, model, grid), eqx.is_array)
+
+    def body(arrays, p, ids, occupied, time, count, held):
+        m = eqx.combine(arrays, static)
+        over = m.grid.total(jnp.sum(held > capacity, dtype=jnp.int32))
+        p = eqx.error_if(
+            p,
+            over > 0,
+            f"jaxmpm: more particles in one slab than its capacity "
+            f"({capacity}) at the start; raise the capacity",
+        )
+
+        def one(carry, _):
+            s, ids, occupied = carry
+            s = step(m, s, occupied)
+            p, ids, occupied = migrate(m.grid, s.particles, ids, occupied)
+            return (State(particles=p, time=s.time, step=s.step), ids, occupied), None
+
+        s0 = State(particles=p, time=time, step=count)
+        (s, ids, occupied), _ = jax.lax.scan(one, (s0, ids, occupied), None, length=steps)
+        return s.particles, ids, occupied, s.time, s.step
+
+    split, whole = PartitionSpec(AXIS), PartitionSpec()
+    f = jax.shard_map(
+        body,
+        mesh=Mesh(np.array(devices), (AXIS,)),
+        in_specs=(jax.tree.map(lambda _: whole, arrays), split, split, split, whole, whole, split),
+        out_specs=(split, split, split, whole, whole),
+        check_vma=False,  # as in over_devices
+    )
+    p, ids, occupied, time, count = f(
+        arrays, particles, ids, slot.reshape(-1), state.time, state.step, held
+    )
+    order = jnp.argsort(jnp.where(occupied, ids, n))[:n]  # the particles, in their order
+    return State(particles=jax.tree.map(lambda a: a[order], p), time=time, step=count)
+
+
+def migrate(grid, p, ids, occupied):
+    """The particles that a step moved into a neighbour's slab, moved to it: packed into
+    a buffer each way, sent by a collective permute, and put into the receiver's empty
+    slots.  Stops the run where a slab has no room, or a particle left the grid."""
+    r, nd, cap = jax.lax.axis_index(AXIS), grid.slabs, occupied.shape[0]
+    own = owner(grid, base_cell(grid, p.x)[0][:, 0])
+    lost = grid.total(jnp.sum(occupied & ~grid.contains(p.x), dtype=jnp.int32))
+    left, right = occupied & (own < r), occupied & (own > r)
+    record = (p, ids)
+
+    def pack(mask):
+        (i,) = jnp.nonzero(mask, size=cap, fill_value=0)
+        return jax.tree.map(lambda a: a[i], record), jnp.arange(cap) < jnp.sum(mask)
+
+    to_right, to_left = [(i, i + 1) for i in range(nd - 1)], [(i + 1, i) for i in range(nd - 1)]
+    from_left = jax.lax.ppermute(pack(right), AXIS, to_right)
+    from_right = jax.lax.ppermute(pack(left), AXIS, to_left)
+    stay = occupied & ~left & ~right
+    arriving = jnp.concatenate([from_left[1], from_right[1]])
+    incoming = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), from_left[0], from_right[0])
+    (free,) = jnp.nonzero(~stay, size=2 * cap, fill_value=cap)
+    target = jnp.where(arriving, free[jnp.cumsum(arriving) - 1], cap)  # cap: dropped
+    full = grid.total(
+        (jnp.sum(arriving, dtype=jnp.int32) > jnp.sum(~stay, dtype=jnp.int32)).astype(jnp.int32)
+    )
+    p, ids = jax.tree.map(lambda a, b: a.at[target].set(b, mode="drop"), record, incoming)
+    occupied = stay.at[target].set(True, mode="drop")
+    occupied = eqx.error_if(
+        occupied,
+        full > 0,
+        f"jaxmpm: more particles in one slab than its capacity ({cap}); raise the capacity",
+    )
+    occupied = eqx.error_if(
+        occupied, lost > 0, "jaxmpm: a particle left the grid; enlarge the grid or add walls"
+    )
+    return p, ids, occupied

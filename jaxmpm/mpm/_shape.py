@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from . import _blocks
+from . import _blocks, _slabs
 from ._grid import Grid
 
 
@@ -45,16 +45,23 @@ class Stencil(NamedTuple):
     layout: Any = None
 
 
+def base_cell(grid: Grid, x):
+    """The cell of every particle (``(n, dim)`` integer coordinates), clamped to the grid,
+    and its normalised position ``(x - origin) / dx``."""
+    xi = (x - jnp.asarray(grid.origin, x.dtype)[None]) * jnp.asarray(1.0 / grid.dx, x.dtype)
+    base = jnp.clip(
+        jnp.floor(xi).astype(jnp.int32), 0, jnp.asarray(grid.cells, jnp.int32)[None] - 1
+    )
+    return base, xi
+
+
 def _factors(grid: Grid, x):
     """Base cell, one-dimensional factors ``w_d(a_d)`` and their derivatives ``dw_d/dx_d``
     of every particle at every node of its cell: ``(n, dim)``, ``(n, k, dim)`` twice."""
     dim = grid.dim
     offsets = stencil_offsets(dim)  # (k, dim)
     inv_dx = 1.0 / grid.dx
-    xi = (x - jnp.asarray(grid.origin, x.dtype)[None]) * jnp.asarray(inv_dx, x.dtype)
-    base = jnp.clip(
-        jnp.floor(xi).astype(jnp.int32), 0, jnp.asarray(grid.cells, jnp.int32)[None] - 1
-    )
+    base, xi = base_cell(grid, x)
     frac = xi - base.astype(x.dtype)  # in [0, 1) inside the grid
     w1 = jnp.stack([1.0 - frac, frac], axis=-1)  # (n, dim, 2)
     d1 = jnp.broadcast_to(jnp.asarray([-inv_dx, inv_dx], x.dtype), w1.shape)
@@ -84,7 +91,9 @@ def stencil(grid: Grid, x: Float[Array, "n dim"], active=None) -> Stencil:
     if grid.block:
         index, layout = _blocks.assign(grid, node, active)
         return Stencil(index=index, N=N, dN=dN, layout=layout)
-    strides = np.cumprod((1,) + grid.shape[:0:-1])[::-1].astype(np.int32)  # C order
+    if grid.slabs:  # this device's box of nodes
+        node = _slabs.local(grid, node)
+    strides = np.cumprod((1,) + grid.box[:0:-1])[::-1].astype(np.int32)  # C order
     index = jnp.sum(node * strides[None, None], axis=-1, dtype=jnp.int32)
     return Stencil(index=index, N=N, dN=dN)
 
@@ -93,6 +102,8 @@ def node_positions(grid: Grid, s: Stencil, dtype) -> Float[Array, "nodes dim"]:
     """Positions [m] of the rows of the nodal arrays of a step on stencil ``s``."""
     if grid.block:
         return _blocks.positions(grid, s.layout, dtype)
+    if grid.slabs:
+        return _slabs.positions(grid, dtype)
     return grid.node_positions(dtype).reshape(-1, grid.dim)
 
 

@@ -13,6 +13,7 @@ from jaxtyping import Array, Float
 
 from ._grid import Grid
 from ._shape import Stencil
+from ._slabs import exchange
 
 
 def p2g(grid: Grid, s: Stencil, values: Float[Array, "n k c"]) -> Float[Array, "nodes c"]:
@@ -24,6 +25,8 @@ def p2g(grid: Grid, s: Stencil, values: Float[Array, "n k c"]) -> Float[Array, "
     c = values.shape[-1]
     out = jnp.zeros((grid.num_nodes, c), values.dtype)
     out = out.at[s.index.reshape(-1)].add(values.reshape(-1, c), mode="promise_in_bounds")
+    if grid.slabs:  # the neighbours' sums on the nodes this device shares with them
+        return exchange(grid, out)
     return grid.total(out)  # over the devices that share the particles, if any
 
 

@@ -37,6 +37,7 @@ import jax.numpy as jnp
 from .._kernels import keep, materialise
 from .._musl import Primal, active_stencil, sequence
 from .._shape import hessian_apply, stencil_hessian_pairs
+from .._slabs import owned
 from .._state import Particles, State
 from .._transfer import g2p, p2g
 from ..constitutive import voigt_to_tensor
@@ -83,14 +84,23 @@ def _dot(a, b):
     return functools.reduce(jnp.add, [a[..., c] * b[..., c] for c in range(a.shape[-1])])
 
 
-def _shared(grid, ct):
-    """The model's cotangents from a piece on the nodes, where the particles are split over
-    devices (``grid.particle_axis``): every device computes the whole grid, and so the
-    whole cotangent, which the devices' sum would count once per device."""
+def _nodal(grid, pull, ct):
+    """The pullback ``pull`` of a piece on the nodes, at the cotangents ``ct`` of its
+    outputs, with the model's cotangents (its first output) counted once per node where a
+    simulation runs over devices: where the particles are split (``grid.particle_axis``)
+    every device computes the whole grid, so the whole cotangent, which the devices' sum
+    would count once per device; where the grid is cut into slabs, the nodes that two
+    boxes share count on the device that owns them."""
+    out = pull(ct)
     if grid.particle_axis is None:
-        return ct
-    n = jax.lax.psum(1, grid.particle_axis)
-    return jax.tree.map(lambda c: c / n, ct)
+        return out
+    if grid.slabs:
+        w = owned(grid, jax.tree.leaves(ct)[0].dtype)
+        ar = pull(jax.tree.map(lambda c: c * w.reshape((-1,) + (1,) * (c.ndim - 1)), ct))[0]
+    else:
+        n = jax.lax.psum(1, grid.particle_axis)
+        ar = jax.tree.map(lambda c: c / n, out[0])
+    return (ar,) + tuple(out[1:])
 
 
 def _add(a, b):
@@ -172,8 +182,8 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
     d_ar, L_b, S_b, V_b, m_b3, E_b, D_b = stress_pull((S_o, V_o, E_o, D_o))
     gv_b = jnp.stack([_dot(L_b[:, None, a], G) for a in range(d)], -1)  # (n, k, d)
     # the gather of the remapped velocities -> a scatter of their cotangents
-    ar_b, mom2_b, m_b = remap_pull(p2g(g, s, gv_b))
-    d_ar = _add(d_ar, _shared(g, ar_b))
+    ar_b, mom2_b, m_b = _nodal(g, remap_pull, p2g(g, s, gv_b))
+    d_ar = _add(d_ar, ar_b)
     # the remap's scatter -> a gather
     gm = g2p(s, materialise(step, mom2_b))  # (n, k, d)
     v2_b = v_o + jnp.sum(Nm[..., None] * gm, 1)
@@ -185,8 +195,8 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
     N_b = _dot(gp, av_b[:, None])  # (n, k)
     # the G2P gather -> a scatter
     nodal_b = p2g(g, s, N[..., None] * av_b[:, None])
-    ar_b, m_b2, mom_b, fn_b, *ref_b = grid_pull((nodal_b[:, :d], nodal_b[:, d:]))
-    d_ar = _add(d_ar, _shared(g, ar_b))
+    ar_b, m_b2, mom_b, fn_b, *ref_b = _nodal(g, grid_pull, (nodal_b[:, :d], nodal_b[:, d:]))
+    d_ar = _add(d_ar, ar_b)
     N_rb = G_rb = V_rb = x_rb = 0.0
     if ref_b:  # the hydrostatic reference's scatter -> a gather, then its pullback
         ar_b, N_rb, G_rb, V_rb, x_rb = rec.pulls["reference"](g2p(s, materialise(step, ref_b[0])))
