@@ -1,14 +1,17 @@
-"""One MPM simulation over several devices (``jaxmpm.mpm.over_devices``): the shared cube
-problem (``benchmarks/taichi/taichi_problem.py``, float32, 64^3 box) with its particles
-split over 1, 2, 4 and 8 devices.
+"""One MPM simulation over several devices: the shared cube problem
+(``benchmarks/taichi/taichi_problem.py``, float32, 64^3 box) over 1, 2, 4 and 8 devices,
+with its particles split and the grid whole on each (``jaxmpm.mpm.over_devices``; dense
+and block-sparse grids), or with the box cut into one slab per device along x
+(``jaxmpm.mpm.over_slabs``, dense slabs).
 
     python benchmarks/bench_parallel.py --n 100000 --devices 1 2 4 8 --block 0 4
 
 On a machine with one CPU the devices are forced (``--xla_force_host_platform_device_count``,
 set here before JAX starts): they share the same cores, so the figures show the overhead
-of the sums over devices (an all-reduce of every transfer), not a speed-up. On a machine
+of the sums over devices (an all-reduce of every transfer; for slabs, the exchange of
+the shared node layers and the migration), not a speed-up. On a machine
 with several GPUs the same command measures the strong scaling. One JSON line per device
-count and grid: the median time of one step (a compiled loop of 20 steps), and the largest
+count and decomposition: the median time of one step (a compiled loop of 20 steps), and the largest
 difference of the positions against the one-device run.
 """
 
@@ -45,7 +48,8 @@ def main():
 
     bc = bench_mpm.load_problem(bench_mpm.DEFAULT_REF)
     n = args.n - args.n % math.lcm(*args.devices)  # a multiple of every device count
-    for block in args.block:
+    cases = [("particles", block) for block in args.block] + [("slabs", 0)]
+    for how, block in cases:
         model, state = bench_mpm.build(bc, n, True, True, block=block)
 
         def run(m, s):
@@ -54,7 +58,16 @@ def main():
         ref = None
         for k in args.devices:
             devices = jax.devices()[:k]
-            f = eqx.filter_jit(lambda m, s, d=devices: jaxmpm.mpm.over_devices(run, m, s, d))
+            if how == "slabs":  # room for 1.25 times the most particles a slab holds
+                g = model.grid
+                cell = np.floor((np.asarray(state.particles.x[:, 0]) - g.origin[0]) / g.dx)
+                most = np.bincount((cell // (g.cells[0] // k)).astype(int)).max()
+                cap = min(n, int(1.25 * most))
+                f = eqx.filter_jit(
+                    lambda m, s, d=devices, c=cap: jaxmpm.mpm.over_slabs(m, s, args.steps, d, c)
+                )
+            else:
+                f = eqx.filter_jit(lambda m, s, d=devices: jaxmpm.mpm.over_devices(run, m, s, d))
             out = jax.block_until_ready(f(model, state))
             times = []
             for _ in range(args.repeats):
@@ -65,6 +78,7 @@ def main():
             ref = x if ref is None else ref
             rec = {
                 "n": n,
+                "decomposition": how,
                 "block": block,
                 "devices": k,
                 "platform": devices[0].platform,

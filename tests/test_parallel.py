@@ -8,11 +8,12 @@ Only the order of the additions changes (each transfer is summed over the device
 the nodes that neighbouring slabs share), so the forward run agrees to round-off: asserted
 to 1e-12 m after 30 steps of a 3D elastic box with walls of every kind and gravity, in
 float64 (measured 0 .. 4.4e-16 m), on the dense grid over 2, 4 and 8 devices and on the
-block-sparse one over 8; over 8 slabs of 2 cells, 52 of the 640 particles change slab, so
-they migrate. The derivatives over 4 devices or slabs (JAX's reverse mode, the fused
-adjoint; the fused forward rule over 4 devices and 8 slabs), with respect to the particles'
-velocities and to every parameter of the model (E, nu, rho, gravity), against JAX's own on
-one device: to 1e-10 relative (measured 0 .. 1.0e-15). The checks can fail: with the fused
+block-sparse one over 8, and over 2 dense slabs and 8 block-sparse ones; over 8 slabs of
+2 cells, 52 of the 640 particles change slab, so they migrate. The derivatives over 4
+devices or slabs (JAX's reverse mode; the fused adjoint, on block-sparse slabs; the fused
+forward rule over 4 devices and 8 slabs), with respect to the particles' velocities and
+to every parameter of the model (E, nu, rho, gravity), against JAX's own on one device: to
+1e-10 relative (measured 0 .. 1.0e-15). The checks can fail: with the fused
 adjoint's division of the nodes' share of the parameters' cotangents by the device count
 taken out, its gravity cotangent comes out 4 times too large, and with the nodes that two
 slabs share counted on both, twice (asserted).
@@ -68,8 +69,8 @@ def loss(f, arrays, static, state, v):
     s = eqx.tree_at(lambda q: q.particles.v, state, v)
     return jnp.sum(f(eqx.combine(arrays, static), s).particles.x ** 2)
 
-def rel(a, b):
-    return max(float(jnp.max(jnp.abs(x - y)) / jnp.max(jnp.abs(y)))
+def rel(a, b):  # the largest relative difference over the leaves (0 where both are 0)
+    return max(float(jnp.max(jnp.abs(x - y)) / jnp.maximum(jnp.max(jnp.abs(y)), 1e-300))
                for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 def grad(rule, f):
@@ -90,7 +91,8 @@ ref = grad(M.Autodiff(), run)
 for rule in (M.Autodiff(), M.FusedAdjoint()):
     out["grad"][type(rule).__name__] = rel(grad(rule, on(4)), ref)
 nodal = _adjoint._nodal
-_adjoint._nodal = lambda grid, pull, ct: pull(ct)  # the check can fail: without the division
+# the check can fail: without the division
+_adjoint._nodal = lambda grid, layout, pull, ct: pull(ct)
 bad = grad(M.FusedAdjoint(), on(4))[0].body_force.value[2]
 out["undivided_gravity_ratio"] = float(bad / ref[0].body_force.value[2])
 _adjoint._nodal = nodal
@@ -101,8 +103,8 @@ out["jvp"]["FusedForward"] = abs(jvp(M.FusedForward(), on(4)) - one) / abs(one)
 def slabs(ndev):
     return lambda m, s: M.over_slabs(m, s, 30, jax.devices()[:ndev])
 
-def dense(rule):
-    model, state = build(0, rule)
+def parts(rule, block=0):
+    model, state = build(block, rule)
     return eqx.partition(model, eqx.is_inexact_array) + (state,)
 
 model, state = build(0)
@@ -110,20 +112,22 @@ x = jax.jit(run)(model, state).particles.x
 base = lambda x: np.floor((np.asarray(x[:, 0]) + 1.0) / 0.125) // 2
 out["crossed"] = int(np.sum(base(x) != base(state.particles.x)))
 out["slab_x"] = {{}}
-for ndev in (2, 8):
+for block, ndev in ((0, 2), (4, 8)):
+    model, state = build(block)
     y = jax.jit(lambda m: slabs(ndev)(m, state))(model).particles.x
-    out["slab_x"][ndev] = float(jnp.max(jnp.abs(y - x)))
-for rule in (M.Autodiff(), M.FusedAdjoint()):
-    ar, st, state = dense(rule)
+    out["slab_x"][f"{{block}}/{{ndev}}"] = float(jnp.max(jnp.abs(y - x)))
+for rule, block in ((M.Autodiff(), 0), (M.FusedAdjoint(), 4)):
+    ar, st, state = parts(rule, block)
     g = jax.grad(lambda a, v: loss(slabs(4), a, st, state, v), argnums=(0, 1))
-    out["grad"]["slabs/" + type(rule).__name__] = rel(jax.jit(g)(ar, state.particles.v), ref)
-ar, st, state = dense(M.FusedForward())
+    d = jax.jit(g)(ar, state.particles.v)
+    out["grad"][f"slabs/{{block}}/" + type(rule).__name__] = rel(d, ref)
+ar, st, state = parts(M.FusedForward())
 t = (jax.tree.map(jnp.ones_like, ar), jnp.ones_like(state.particles.v))
 go = lambda: jax.jvp(lambda a, v: loss(slabs(8), a, st, state, v), (ar, state.particles.v), t)
 out["jvp"]["slabs/FusedForward"] = abs(float(jax.jit(go)()[1]) - one) / abs(one)
 # the check can fail: the shared nodes counted on both devices
-_adjoint.owned = lambda grid, dtype: jnp.ones(grid.num_nodes, dtype)
-ar, st, state = dense(M.FusedAdjoint())
+_adjoint.owned = lambda grid, dtype, layout: jnp.ones(grid.num_nodes, dtype)
+ar, st, state = parts(M.FusedAdjoint())
 g = jax.grad(lambda a: loss(slabs(8), a, st, state, state.particles.v))
 bad = jax.jit(g)(ar).body_force.value[2]
 out["slab_doubled_gravity_ratio"] = float(bad / ref[0].body_force.value[2])

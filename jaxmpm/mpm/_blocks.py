@@ -33,16 +33,17 @@ class Layout(NamedTuple):
 
     block_of_slot: Int[Array, " slots"]  # flat block index of each slot (sink: block 0)
     count: Int[Array, ""]  # blocks in use
+    slot_of_block: Int[Array, " blocks"]  # slot of each block of the box (capacity: none)
 
 
-def _ravel(coords, shape):
+def ravel(coords, shape):
     """Flat C-order index of integer ``coords`` (``(..., dim)``) in a box of ``shape``."""
     strides = np.cumprod((1,) + tuple(shape)[:0:-1])[::-1].astype(np.int32)
     return jnp.sum(coords * strides.reshape((1,) * (coords.ndim - 1) + (-1,)), -1, jnp.int32)
 
 
 def _unravel(flat, shape):
-    """The inverse of :func:`_ravel`: ``(..., dim)`` integer coordinates."""
+    """The inverse of :func:`ravel`: ``(..., dim)`` integer coordinates."""
     return jnp.stack(jnp.unravel_index(flat, tuple(shape)), axis=-1).astype(jnp.int32)
 
 
@@ -51,14 +52,14 @@ def assign(grid: Grid, node, active) -> tuple[Int[Array, "n k"], Layout]:
     arrays, and the layout; ``active`` (or None: all) says which particles allocate."""
     b, nb = grid.block, grid.blocks
     blk, local = node // b, node % b
-    flat = _ravel(blk, nb)  # (n, k)
+    flat = ravel(blk, nb)  # (n, k)
     total = int(np.prod(nb))
     if active is not None:
         flat_alloc = jnp.where(active[:, None], flat, total)  # dropped
     else:
         flat_alloc = flat
     used = jnp.zeros(total, bool).at[flat_alloc.reshape(-1)].set(True, mode="drop")
-    if grid.particle_axis is not None:  # one layout for every device's particles
+    if grid.particle_axis is not None and not grid.slabs:  # one layout for all devices
         used = grid.total(used.astype(jnp.int32)) > 0
     count = jnp.sum(used, dtype=jnp.int32)
     slot = jnp.where(used, jnp.cumsum(used, dtype=jnp.int32) - 1, grid.capacity)
@@ -72,14 +73,14 @@ def assign(grid: Grid, node, active) -> tuple[Int[Array, "n k"], Layout]:
     row = slot[flat]
     if active is not None:
         row = jnp.where(active[:, None], row, grid.capacity)
-    index = row * b**grid.dim + _ravel(local, (b,) * grid.dim)
+    index = row * b**grid.dim + ravel(local, (b,) * grid.dim)
     index = eqx.error_if(
         index,
         count > grid.capacity,
         f"jaxmpm: the particles touch more blocks of the block-sparse grid than its capacity "
         f"({grid.capacity}); raise the grid capacity (or its headroom)",
     )
-    return index, Layout(block_of_slot=block_of_slot, count=count)
+    return index, Layout(block_of_slot=block_of_slot, count=count, slot_of_block=slot)
 
 
 def coordinates(grid: Grid, layout: Layout) -> Int[Array, "nodes dim"]:
@@ -91,10 +92,12 @@ def coordinates(grid: Grid, layout: Layout) -> Int[Array, "nodes dim"]:
     return (corner[:, None, :] + within[None]).reshape(-1, d)
 
 
-def positions(grid: Grid, layout: Layout, dtype) -> Array:
+def positions(grid: Grid, layout: Layout, dtype, first=0) -> Array:
     """Positions [m] of every row of the nodal arrays, as :meth:`Grid.node_positions`
-    computes them (the same arithmetic, so the same numbers)."""
-    c = coordinates(grid, layout).astype(dtype)
+    computes them (the same arithmetic, so the same numbers); ``first``: the grid node of
+    the box's first along the first axis (a slab's box)."""
+    c = coordinates(grid, layout)
+    c = c.at[:, 0].add(first).astype(dtype)
     return jnp.stack([o + grid.dx * c[:, i] for i, o in enumerate(grid.origin)], axis=-1)
 
 
@@ -102,7 +105,7 @@ def to_dense(grid: Grid, layout: Layout, nodal) -> Array:
     """Nodal values on the box's nodes (flat C order), zero where no block is held."""
     c = coordinates(grid, layout)
     inside = jnp.all(c < jnp.asarray(grid.shape, jnp.int32)[None], axis=-1)
-    flat = jnp.where(inside, _ravel(c, grid.shape), grid.num_dense)
+    flat = jnp.where(inside, ravel(c, grid.shape), grid.num_dense)
     out = jnp.zeros((grid.num_dense,) + nodal.shape[1:], nodal.dtype)
     live = jnp.arange(nodal.shape[0], dtype=jnp.int32) < layout.count * grid.block**grid.dim
     return out.at[jnp.where(live, flat, grid.num_dense)].add(nodal, mode="drop")

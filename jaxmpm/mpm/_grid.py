@@ -110,7 +110,6 @@ class Grid(eqx.Module):
                 f"a multiple of the slab (device) count {self.slabs} with at least 2 cells "
                 "per slab (one slab's stencils reach one node into each neighbour)",
             )
-            require(self.block == 0, "grid block over slabs", self.block, "0 (dense slabs)")
             require(self.particle_axis is not None, "grid particle_axis", None, "a mesh axis")
 
     @property
@@ -130,8 +129,9 @@ class Grid(eqx.Module):
 
     @property
     def blocks(self) -> tuple[int, ...]:
-        """Blocks per axis of a block-sparse grid (the box's nodes, rounded up)."""
-        return tuple(-(-n // self.block) for n in self.shape)
+        """Blocks per axis of a block-sparse grid (the nodes of its box, or of one slab's
+        box, rounded up)."""
+        return tuple(-(-n // self.block) for n in self.box)
 
     @property
     def box(self) -> tuple[int, ...]:

@@ -29,6 +29,7 @@ to a neighbour).  Memory per device then scales with its slab, grid and particle
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import equinox as eqx
@@ -38,6 +39,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from ..errors import require
+from ._blocks import count_blocks
 from ._model import MPM, step
 from ._shape import base_cell
 from ._slabs import owner
@@ -110,10 +112,13 @@ def over_slabs(
 
     try:  # before anything compiles, where the positions are known
         with jax.ensure_compile_time_eval():
-            counts = np.bincount(np.asarray(slabs_of(jnp.asarray(state.particles.x))), None, nd)
+            slab = np.asarray(slabs_of(jnp.asarray(state.particles.x)))
+        counts = np.bincount(slab, None, nd)
     except jax.errors.TracerArrayConversionError:  # traced positions: checked in the run
         require(capacity is not None, "slab capacity", None, "a particle count under jit")
     else:
+        if grid.block:  # each slab's box: the grid's headroom over the blocks it touches
+            grid = _slab_blocks(grid, np.asarray(state.particles.x), slab)
         most = int(counts.max())
         capacity = min(n, 2 * most) if capacity is None else int(capacity)
         require(
@@ -164,6 +169,25 @@ def over_slabs(
     )
     order = jnp.argsort(jnp.where(occupied, ids, n))[:n]  # the particles, in their order
     return State(particles=jax.tree.map(lambda a: a[order], p), time=time, step=count)
+
+
+def _slab_blocks(grid, x, slab):
+    """``grid`` with a capacity for the blocks of one slab's box: the grid's ratio of
+    capacity to the blocks that the particles at ``x`` touch, times the most that the
+    particles of one slab (``slab``: each particle's) touch in its box (an estimate: the run
+    checks it)."""
+    s, nd = grid.cells[0] // grid.slabs, grid.slabs
+    whole = dataclasses.replace(grid, slabs=0, particle_axis=None)
+    most = 1
+    for r in range(nd):
+        box = dataclasses.replace(
+            whole,
+            origin=(grid.origin[0] + (r * s - 1) * grid.dx,) + grid.origin[1:],
+            cells=(s + 1,) + grid.cells[1:],
+        )
+        most = max(most, count_blocks(box, x[slab == r]))
+    ratio = grid.capacity / count_blocks(whole, x)
+    return dataclasses.replace(grid, capacity=min(grid.capacity, int(np.ceil(ratio * most)) + 1))
 
 
 def migrate(grid, p, ids, occupied):

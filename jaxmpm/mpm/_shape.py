@@ -88,11 +88,11 @@ def stencil(grid: Grid, x: Float[Array, "n dim"], active=None) -> Stencil:
         [dfac[..., k] * jnp.prod(fac[..., _others(dim, k)], axis=-1) for k in range(dim)], axis=-1
     )
     node = base[:, None, :] + stencil_offsets(dim)[None]
+    if grid.slabs:  # this device's box of nodes
+        node = _slabs.local(grid, node)
     if grid.block:
         index, layout = _blocks.assign(grid, node, active)
         return Stencil(index=index, N=N, dN=dN, layout=layout)
-    if grid.slabs:  # this device's box of nodes
-        node = _slabs.local(grid, node)
     strides = np.cumprod((1,) + grid.box[:0:-1])[::-1].astype(np.int32)  # C order
     index = jnp.sum(node * strides[None, None], axis=-1, dtype=jnp.int32)
     return Stencil(index=index, N=N, dN=dN)
@@ -101,7 +101,8 @@ def stencil(grid: Grid, x: Float[Array, "n dim"], active=None) -> Stencil:
 def node_positions(grid: Grid, s: Stencil, dtype) -> Float[Array, "nodes dim"]:
     """Positions [m] of the rows of the nodal arrays of a step on stencil ``s``."""
     if grid.block:
-        return _blocks.positions(grid, s.layout, dtype)
+        first = _slabs.first_node(grid) if grid.slabs else 0
+        return _blocks.positions(grid, s.layout, dtype, first)
     if grid.slabs:
         return _slabs.positions(grid, dtype)
     return grid.node_positions(dtype).reshape(-1, grid.dim)

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _blocks
 from ._grid import Grid
 
 
@@ -52,26 +53,46 @@ def positions(grid: Grid, dtype):
     return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, grid.dim)
 
 
-def exchange(grid: Grid, nodal):
+def exchange(grid: Grid, nodal, layout=None):
     """Partial nodal sums of this device's particles -> full sums on every node of its box:
     each two-layer strip at an end of the box gets the neighbour's partial sums on the same
-    nodes.  Linear, and its own transpose (the adjoint's scatters use it unchanged)."""
-    s, n = _cells(grid), grid.slabs
-    a = nodal.reshape((grid.box[0], -1) + nodal.shape[1:])
-    ax = grid.particle_axis
-    from_left = jax.lax.ppermute(a[s:], ax, [(i, i + 1) for i in range(n - 1)])
-    from_right = jax.lax.ppermute(a[:2], ax, [(i + 1, i) for i in range(n - 1)])
-    return a.at[:2].add(from_left).at[s:].add(from_right).reshape(nodal.shape)
+    nodes (on a block-sparse grid, ``layout``'s: the strips' nodes that a block of either
+    box holds).  Linear, and its own transpose (the adjoint's scatters use it unchanged)."""
+    s, n, ax = _cells(grid), grid.slabs, grid.particle_axis
+    to_right, to_left = [(i, i + 1) for i in range(n - 1)], [(i + 1, i) for i in range(n - 1)]
+    if not grid.block:
+        a = nodal.reshape((grid.box[0], -1) + nodal.shape[1:])
+        from_left = jax.lax.ppermute(a[s:], ax, to_right)
+        from_right = jax.lax.ppermute(a[:2], ax, to_left)
+        return a.at[:2].add(from_left).at[s:].add(from_right).reshape(nodal.shape)
+    low, high = _strip_rows(grid, layout, 0), _strip_rows(grid, layout, s)
+    from_left = jax.lax.ppermute(nodal.at[high].get(mode="fill", fill_value=0), ax, to_right)
+    from_right = jax.lax.ppermute(nodal.at[low].get(mode="fill", fill_value=0), ax, to_left)
+    return nodal.at[low].add(from_left, mode="drop").at[high].add(from_right, mode="drop")
 
 
-def owned(grid: Grid, dtype):
-    """1 on the nodes of this device's box that it owns, 0 on the copies of its
-    neighbours' nodes: over all devices, every node of the grid counts once (for sums over
-    nodes, such as the cotangents of the model's parameters)."""
-    r, j = _rank(grid), jnp.arange(grid.box[0])
-    own = ((j >= 1) & (j <= _cells(grid))) | ((j == 0) & (r == 0))
-    own |= (j == grid.box[0] - 1) & (r == grid.slabs - 1)
-    return jnp.repeat(own.astype(dtype), int(np.prod(grid.box[1:])))
+def _strip_rows(grid: Grid, layout, j0: int):
+    """Rows of a block-sparse box's nodes in the layers ``j0, j0 + 1`` of its first axis
+    (past the last row, so dropped, where no block holds them)."""
+    b, d = grid.block, grid.dim
+    c = np.indices((2,) + grid.box[1:]).reshape(d, -1).T
+    c[:, 0] += j0
+    slot = layout.slot_of_block[_blocks.ravel(jnp.asarray(c // b), grid.blocks)]
+    row = slot * b**d + _blocks.ravel(jnp.asarray(c % b), (b,) * d)
+    return jnp.where(slot < grid.capacity, row, grid.num_nodes)
+
+
+def owned(grid: Grid, dtype, layout=None):
+    """Each row's share of its node, one over the number of boxes that hold the node (two
+    on the layers that neighbouring boxes share, where both hold it): over all devices,
+    every node of the grid counts once (for sums over nodes, such as the cotangents of the
+    model's parameters).  Zero on the rows of a block-sparse grid that no block uses."""
+    held = jnp.ones((grid.num_nodes, 1), dtype)
+    if grid.block:
+        used = jnp.arange(grid.num_nodes) < layout.count * grid.block**grid.dim
+        held = held * used[:, None]
+    copies = exchange(grid, held, layout)
+    return jnp.where(held > 0, 1.0 / jnp.maximum(copies, 1.0), 0.0)[:, 0]
 
 
 def owner(grid: Grid, base0):

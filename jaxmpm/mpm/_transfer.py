@@ -26,7 +26,7 @@ def p2g(grid: Grid, s: Stencil, values: Float[Array, "n k c"]) -> Float[Array, "
     out = jnp.zeros((grid.num_nodes, c), values.dtype)
     out = out.at[s.index.reshape(-1)].add(values.reshape(-1, c), mode="promise_in_bounds")
     if grid.slabs:  # the neighbours' sums on the nodes this device shares with them
-        return exchange(grid, out)
+        return exchange(grid, out, s.layout)
     return grid.total(out)  # over the devices that share the particles, if any
 
 

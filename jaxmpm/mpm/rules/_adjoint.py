@@ -84,7 +84,7 @@ def _dot(a, b):
     return functools.reduce(jnp.add, [a[..., c] * b[..., c] for c in range(a.shape[-1])])
 
 
-def _nodal(grid, pull, ct):
+def _nodal(grid, layout, pull, ct):
     """The pullback ``pull`` of a piece on the nodes, at the cotangents ``ct`` of its
     outputs, with the model's cotangents (its first output) counted once per node where a
     simulation runs over devices: where the particles are split (``grid.particle_axis``)
@@ -95,7 +95,7 @@ def _nodal(grid, pull, ct):
     if grid.particle_axis is None:
         return out
     if grid.slabs:
-        w = owned(grid, jax.tree.leaves(ct)[0].dtype)
+        w = owned(grid, jax.tree.leaves(ct)[0].dtype, layout)
         ar = pull(jax.tree.map(lambda c: c * w.reshape((-1,) + (1,) * (c.ndim - 1)), ct))[0]
     else:
         n = jax.lax.psum(1, grid.particle_axis)
@@ -182,7 +182,7 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
     d_ar, L_b, S_b, V_b, m_b3, E_b, D_b = stress_pull((S_o, V_o, E_o, D_o))
     gv_b = jnp.stack([_dot(L_b[:, None, a], G) for a in range(d)], -1)  # (n, k, d)
     # the gather of the remapped velocities -> a scatter of their cotangents
-    ar_b, mom2_b, m_b = _nodal(g, remap_pull, p2g(g, s, gv_b))
+    ar_b, mom2_b, m_b = _nodal(g, s.layout, remap_pull, p2g(g, s, gv_b))
     d_ar = _add(d_ar, ar_b)
     # the remap's scatter -> a gather
     gm = g2p(s, materialise(step, mom2_b))  # (n, k, d)
@@ -195,7 +195,9 @@ def _adjoint(static, arrays, state: State, active, ct: Particles):
     N_b = _dot(gp, av_b[:, None])  # (n, k)
     # the G2P gather -> a scatter
     nodal_b = p2g(g, s, N[..., None] * av_b[:, None])
-    ar_b, m_b2, mom_b, fn_b, *ref_b = _nodal(g, grid_pull, (nodal_b[:, :d], nodal_b[:, d:]))
+    ar_b, m_b2, mom_b, fn_b, *ref_b = _nodal(
+        g, s.layout, grid_pull, (nodal_b[:, :d], nodal_b[:, d:])
+    )
     d_ar = _add(d_ar, ar_b)
     N_rb = G_rb = V_rb = x_rb = 0.0
     if ref_b:  # the hydrostatic reference's scatter -> a gather, then its pullback
