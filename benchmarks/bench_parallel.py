@@ -2,16 +2,20 @@
 (``benchmarks/taichi/taichi_problem.py``, float32, 64^3 box) over 1, 2, 4 and 8 devices,
 with its particles split and the grid whole on each (``jaxmpm.mpm.over_devices``; dense
 and block-sparse grids), or with the box cut into one slab per device along x
-(``jaxmpm.mpm.over_slabs``, dense slabs).
+(``jaxmpm.mpm.over_slabs``), on dense and block-sparse grids.
 
-    python benchmarks/bench_parallel.py --n 100000 --devices 1 2 4 8 --block 0 4
+    python benchmarks/bench_parallel.py --n 100000 --devices 1 2 4 8 --block 0 4 \
+        --decomposition particles slabs
 
 On a machine with one CPU the devices are forced (``--xla_force_host_platform_device_count``,
 set here before JAX starts): they share the same cores, so the figures show the overhead
 of the sums over devices (an all-reduce of every transfer; for slabs, the exchange of
 the shared node layers and the migration), not a speed-up. On a machine
 with several GPUs the same command measures the strong scaling. One JSON line per device
-count and decomposition: the median time of one step (a compiled loop of 20 steps), and the largest
+count and decomposition: the median time of one step (a compiled loop of 20 steps), the
+particle slots over all devices (a slab decomposition gives each device room for 1.25 times
+the most particles that one slab holds, and the cube fills only the box's middle slabs, so
+on forced devices, which share the cores, the slots' total sets the time), and the largest
 difference of the positions against the one-device run.
 """
 
@@ -31,6 +35,9 @@ def main():
     ap.add_argument("--n", type=int, default=100_000)
     ap.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--block", type=int, nargs="+", default=[0, 4])
+    ap.add_argument(
+        "--decomposition", nargs="+", default=["particles", "slabs"], choices=["particles", "slabs"]
+    )
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
@@ -48,7 +55,7 @@ def main():
 
     bc = bench_mpm.load_problem(bench_mpm.DEFAULT_REF)
     n = args.n - args.n % math.lcm(*args.devices)  # a multiple of every device count
-    cases = [("particles", block) for block in args.block] + [("slabs", 0)]
+    cases = [(how, block) for how in args.decomposition for block in args.block]
     for how, block in cases:
         model, state = bench_mpm.build(bc, n, True, True, block=block)
 
@@ -63,11 +70,13 @@ def main():
                 cell = np.floor((np.asarray(state.particles.x[:, 0]) - g.origin[0]) / g.dx)
                 most = np.bincount((cell // (g.cells[0] // k)).astype(int)).max()
                 cap = min(n, int(1.25 * most))
+                slots = k * cap
                 f = eqx.filter_jit(
                     lambda m, s, d=devices, c=cap: jaxmpm.mpm.over_slabs(m, s, args.steps, d, c)
                 )
             else:
                 f = eqx.filter_jit(lambda m, s, d=devices: jaxmpm.mpm.over_devices(run, m, s, d))
+                slots = n
             out = jax.block_until_ready(f(model, state))
             times = []
             for _ in range(args.repeats):
@@ -81,6 +90,7 @@ def main():
                 "decomposition": how,
                 "block": block,
                 "devices": k,
+                "particle_slots": slots,
                 "platform": devices[0].platform,
                 "ms_per_step": round(1e3 * statistics.median(times) / args.steps, 3),
                 "max_dx_vs_first_m": float(np.max(np.abs(x - ref))),
