@@ -2,7 +2,8 @@
 (``benchmarks/taichi/taichi_problem.py``, float32, 64^3 box) over 1, 2, 4 and 8 devices,
 with its particles split and the grid whole on each (``jaxmpm.mpm.over_devices``; dense
 and block-sparse grids), or with the box cut into one slab per device along x
-(``jaxmpm.mpm.over_slabs``), on dense and block-sparse grids.
+(``jaxmpm.mpm.over_slabs``, the slabs' widths balanced by particle count), on dense and
+block-sparse grids.
 
     python benchmarks/bench_parallel.py --n 100000 --devices 1 2 4 8 --block 0 4 \
         --decomposition particles slabs
@@ -14,8 +15,8 @@ the shared node layers and the migration), not a speed-up. On a machine
 with several GPUs the same command measures the strong scaling. One JSON line per device
 count and decomposition: the median time of one step (a compiled loop of 20 steps), the
 particle slots over all devices (a slab decomposition gives each device room for 1.25 times
-the most particles that one slab holds, and the cube fills only the box's middle slabs, so
-on forced devices, which share the cores, the slots' total sets the time), and the largest
+the most particles that one slab holds; on forced devices, which share the cores, the
+slots' total and the boxes' nodes set the time), and the largest
 difference of the positions against the one-device run.
 """
 
@@ -68,11 +69,15 @@ def main():
             if how == "slabs":  # room for 1.25 times the most particles a slab holds
                 g = model.grid
                 cell = np.floor((np.asarray(state.particles.x[:, 0]) - g.origin[0]) / g.dx)
-                most = np.bincount((cell // (g.cells[0] // k)).astype(int)).max()
+                cell = cell.clip(0, g.cells[0] - 1).astype(int)
+                edges = np.asarray(jaxmpm.mpm.balanced_edges(g.cells[0], k, cell))
+                most = np.bincount(np.searchsorted(edges[1:-1], cell, side="right")).max()
                 cap = min(n, int(1.25 * most))
                 slots = k * cap
                 f = eqx.filter_jit(
-                    lambda m, s, d=devices, c=cap: jaxmpm.mpm.over_slabs(m, s, args.steps, d, c)
+                    lambda m, s, d=devices, c=cap, e=tuple(edges): jaxmpm.mpm.over_slabs(
+                        m, s, args.steps, d, c, edges=e
+                    )
                 )
             else:
                 f = eqx.filter_jit(lambda m, s, d=devices: jaxmpm.mpm.over_devices(run, m, s, d))

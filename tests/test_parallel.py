@@ -99,7 +99,8 @@ _adjoint._nodal = nodal
 one = jvp(M.Autodiff(), run)
 out["jvp"]["FusedForward"] = abs(jvp(M.FusedForward(), on(4)) - one) / abs(one)
 
-# the domain decomposition: slabs of 8, 4 and 2 cells along x, particles migrating
+# the domain decomposition: slabs along x balanced by particle count (over 4: widths of
+# 3, 2, 2 and 9 cells; over 8, every slab 2 cells), particles migrating
 def slabs(ndev):
     return lambda m, s: M.over_slabs(m, s, 30, jax.devices()[:ndev])
 
@@ -189,11 +190,13 @@ def test_slabs_that_the_grid_or_the_capacity_cannot_hold_are_refused():
     p = M.particles(x, np.zeros(2), np.ones(len(x)), np.full(len(x), 0.25))
     model, state = M.mpm_model(grid, M.LinearElastic(1e4, 0.3, 1.0), p), M.init_state(p)
     cpu = jax.devices()[0]
-    for devices, match in (
-        (3, r"grid cells\[0\] = 8 is invalid: must be a multiple of the slab \(device\) count 3"),
-        (8, r"grid cells\[0\] = 8 is invalid: .* at least 2 cells per slab"),
+    for devices, balance, match in (
+        (3, False, r"grid cells\[0\] = 8 is invalid: must be a multiple of the slab \(device\)"),
+        (8, False, r"grid slab widths = \(1, 1, 1, 1, 1, 1, 1, 1\) is invalid: must be at least 2"),
+        (8, True, r"grid slab widths = .* is invalid: must be at least 2 cells per slab"),
     ):
         with pytest.raises(ConfigError, match=match):
-            M.over_slabs(model, state, 1, [cpu] * devices)
-    with pytest.raises(ConfigError, match="slab capacity = 9 is invalid: must be >= 20 particles"):
+            M.over_slabs(model, state, 1, [cpu] * devices, balance=balance)
+    # balanced: the 20 particles in cells 0, 1 and 2 (4, 8, 8) cut at cell 2 -> 12 and 8
+    with pytest.raises(ConfigError, match="slab capacity = 9 is invalid: must be >= 12 particles"):
         M.over_slabs(model, state, 1, [cpu] * 2, capacity=9)

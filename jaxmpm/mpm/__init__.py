@@ -46,6 +46,7 @@ from ._shape import stencil as stencil
 from ._shape import stencil_hessian as stencil_hessian
 from ._shape import stencil_hessian_pairs as stencil_hessian_pairs
 from ._shape import stencil_offsets as stencil_offsets
+from ._slabs import balanced_edges as balanced_edges
 from ._state import Particles as Particles
 from ._state import State as State
 from ._state import concatenate as concatenate

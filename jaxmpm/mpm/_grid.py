@@ -50,6 +50,10 @@ class Grid(eqx.Module):
             the nodes of its slab and one more layer on either side, and the particles
             whose cell lies in its slab (:mod:`jaxmpm.mpm._slabs`); 0 for the particle
             decomposition with the grid whole on each device.
+        slab_edges: the first cell of every slab and the end of the last (``slabs + 1``
+            increasing cell indices from 0 to ``cells[0]``, each slab at least 2 cells);
+            by default slabs of equal widths (``cells[0]`` must then be a multiple of
+            ``slabs``).
     """
 
     origin: tuple[float, ...] = eqx.field(static=True)
@@ -60,6 +64,7 @@ class Grid(eqx.Module):
     capacity: int = eqx.field(static=True)
     particle_axis: str | None = eqx.field(static=True)
     slabs: int = eqx.field(static=True)
+    slab_edges: tuple[int, ...] = eqx.field(static=True)
 
     def __init__(
         self,
@@ -71,6 +76,7 @@ class Grid(eqx.Module):
         capacity=0,
         particle_axis=None,
         slabs=0,
+        slab_edges=None,
     ):
         self.origin = tuple(float(o) for o in origin)
         self.dx = float(dx)
@@ -80,6 +86,9 @@ class Grid(eqx.Module):
         self.capacity = int(capacity)
         self.particle_axis = particle_axis
         self.slabs = int(slabs)
+        if slab_edges is None and self.slabs and self.cells[0] % self.slabs == 0:
+            slab_edges = range(0, self.cells[0] + 1, self.cells[0] // self.slabs)
+        self.slab_edges = () if slab_edges is None else tuple(int(e) for e in slab_edges)
 
     def __check_init__(self):
         require(len(self.origin) in (2, 3), "grid dimension", len(self.origin), "2 or 3")
@@ -104,11 +113,25 @@ class Grid(eqx.Module):
             require(self.capacity >= 1, "grid capacity", self.capacity, "an integer >= 1 [blocks]")
         if self.slabs:
             require(
-                self.cells[0] % self.slabs == 0 and self.cells[0] >= 2 * self.slabs,
+                len(self.slab_edges) > 0,
                 "grid cells[0]",
                 self.cells[0],
-                f"a multiple of the slab (device) count {self.slabs} with at least 2 cells "
-                "per slab (one slab's stencils reach one node into each neighbour)",
+                f"a multiple of the slab (device) count {self.slabs} for slabs of equal "
+                "widths (or give slab_edges)",
+            )
+            e = np.asarray(self.slab_edges)
+            require(
+                len(e) == self.slabs + 1 and e[0] == 0 and e[-1] == self.cells[0],
+                "grid slab_edges",
+                self.slab_edges,
+                f"{self.slabs + 1} cell indices from 0 to cells[0] = {self.cells[0]}",
+            )
+            require(
+                bool(np.all(np.diff(e) >= 2)),
+                "grid slab widths",
+                tuple(np.diff(e).tolist()),
+                "at least 2 cells per slab (one slab's stencils reach one node into each "
+                "neighbour)",
             )
             require(self.particle_axis is not None, "grid particle_axis", None, "a mesh axis")
 
@@ -138,7 +161,8 @@ class Grid(eqx.Module):
         """Nodes per axis of the dense nodal box that one device holds: the grid's, or
         one slab's with a layer of nodes on either side (``slabs``)."""
         if self.slabs:
-            return (self.cells[0] // self.slabs + 2,) + self.shape[1:]
+            widest = max(b - a for a, b in zip(self.slab_edges, self.slab_edges[1:]))
+            return (widest + 2,) + self.shape[1:]
         return self.shape
 
     @property
@@ -169,11 +193,11 @@ class Grid(eqx.Module):
         """The same box with every node stored."""
         return dataclasses.replace(self, block=0, capacity=0)
 
-    def over(self, particle_axis: str | None, slabs: int = 0) -> Grid:
+    def over(self, particle_axis: str | None, slabs: int = 0, edges=None) -> Grid:
         """This grid for particles split over the mesh axis ``particle_axis`` (None: one
         device), with the grid whole on every device or, with ``slabs``, cut into that many
-        slabs along its first axis."""
-        return dataclasses.replace(self, particle_axis=particle_axis, slabs=slabs)
+        slabs along its first axis (at the cells ``edges``; None: equal widths)."""
+        return dataclasses.replace(self, particle_axis=particle_axis, slabs=slabs, slab_edges=edges)
 
     def total(self, x, op: str = "sum"):
         """``x`` summed (``op="sum"``) or maximised (``"max"``) over the devices that share

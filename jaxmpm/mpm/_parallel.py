@@ -42,7 +42,7 @@ from ..errors import require
 from ._blocks import count_blocks
 from ._model import MPM, step
 from ._shape import base_cell
-from ._slabs import owner
+from ._slabs import balanced_edges, owner
 from ._state import State
 
 #: The mesh axis's name.
@@ -88,7 +88,13 @@ def over_devices(
 
 
 def over_slabs(
-    model: MPM, state: State, steps: int, devices=None, capacity: int | None = None
+    model: MPM,
+    state: State,
+    steps: int,
+    devices=None,
+    capacity: int | None = None,
+    balance: bool = True,
+    edges=None,
 ) -> State:
     """``steps`` MPM steps of ``state`` as one simulation with the grid cut into one slab
     per device along its first axis (all of this process's devices if None), each device
@@ -96,27 +102,33 @@ def over_slabs(
     :func:`jaxmpm.mpm.step` on one device, to round-off, with the particles in their
     original order.  jit, ``grad`` and ``jvp`` apply, with every derivative rule.
 
-    ``capacity`` is the particles one device can hold (default: twice the most that any
-    slab holds at the start, at most all of them); the grid's first axis must have at
-    least two cells per device and a multiple of the device count (both checked before
-    anything compiles).  A step after which more particles are in one slab than its
-    capacity stops with the reason, as does a particle that leaves the grid."""
+    ``edges``: the slabs' first cells and the end of the last (see :class:`Grid`);
+    otherwise, with ``balance`` and positions known before the run (not traced: under
+    ``jit``, close over the state, or pass ``edges`` from :func:`balanced_edges`), edges
+    that give each slab about as many of the particles at the start; otherwise slabs of
+    equal widths (the grid's first axis a multiple of the device count).  ``capacity`` is
+    the particles one device can hold (default: twice the most that any slab holds at the
+    start, at most all of them).  Refused before anything compiles: fewer than two cells
+    in a slab, a capacity below the start's particles in one slab.  A step after which
+    more particles are in one slab than its capacity stops with the reason, as does a
+    particle that leaves the grid."""
     devices = list(jax.local_devices() if devices is None else devices)
     nd, n = len(devices), state.particles.count
     require(model.reference is None, "reference state over slabs", model.reference, "None")
     require(steps >= 0, "steps", steps, "an integer >= 0")
-    grid = model.grid.over(AXIS, nd)  # checks the slabs' size
-
-    def slabs_of(x):
-        return owner(grid, base_cell(grid, x)[0][:, 0])
-
     try:  # before anything compiles, where the positions are known
         with jax.ensure_compile_time_eval():
-            slab = np.asarray(slabs_of(jnp.asarray(state.particles.x)))
-        counts = np.bincount(slab, None, nd)
+            cell = base_cell(model.grid, jnp.asarray(state.particles.x))[0][:, 0]
+            cell = np.asarray(cell)
     except jax.errors.TracerArrayConversionError:  # traced positions: checked in the run
+        cell = None
         require(capacity is not None, "slab capacity", None, "a particle count under jit")
-    else:
+    if edges is None and balance and cell is not None:
+        edges = balanced_edges(model.grid.cells[0], nd, cell)
+    grid = model.grid.over(AXIS, nd, edges)  # checks the slabs' widths
+    if cell is not None:
+        slab = np.searchsorted(np.asarray(grid.slab_edges[1:-1]), cell, side="right")
+        counts = np.bincount(slab, None, nd)
         if grid.block:  # each slab's box: the grid's headroom over the blocks it touches
             grid = _slab_blocks(grid, np.asarray(state.particles.x), slab)
         most = int(counts.max())
@@ -128,7 +140,7 @@ def over_slabs(
             f">= {most} particles, the most that one slab holds at the start",
         )
     # each device's particles, then padding: inactive copies of particle 0
-    own = slabs_of(state.particles.x)
+    own = owner(grid, base_cell(grid, state.particles.x)[0][:, 0])
     take = jnp.stack([jnp.nonzero(own == r, size=capacity, fill_value=0)[0] for r in range(nd)])
     held = jnp.sum(own[None] == jnp.arange(nd)[:, None], axis=1)
     slot = jnp.arange(capacity)[None] < held[:, None]
@@ -176,14 +188,14 @@ def _slab_blocks(grid, x, slab):
     capacity to the blocks that the particles at ``x`` touch, times the most that the
     particles of one slab (``slab``: each particle's) touch in its box (an estimate: the run
     checks it)."""
-    s, nd = grid.cells[0] // grid.slabs, grid.slabs
-    whole = dataclasses.replace(grid, slabs=0, particle_axis=None)
+    e = grid.slab_edges
+    whole = dataclasses.replace(grid, slabs=0, particle_axis=None, slab_edges=None)
     most = 1
-    for r in range(nd):
+    for r in range(grid.slabs):
         box = dataclasses.replace(
             whole,
-            origin=(grid.origin[0] + (r * s - 1) * grid.dx,) + grid.origin[1:],
-            cells=(s + 1,) + grid.cells[1:],
+            origin=(grid.origin[0] + (e[r] - 1) * grid.dx,) + grid.origin[1:],
+            cells=(e[r + 1] - e[r] + 1,) + grid.cells[1:],
         )
         most = max(most, count_blocks(box, x[slab == r]))
     ratio = grid.capacity / count_blocks(whole, x)
