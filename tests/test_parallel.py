@@ -170,6 +170,48 @@ def test_one_run_over_2_4_and_8_devices_equals_the_one_device_run():
     assert "more particles in one slab than its capacity (16)" in r["overflow"], r["overflow"]
 
 
+CHILD_2D = r"""
+import json
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+import jaxmpm.mpm as M
+
+def case(axisymmetric, scheme):
+    grid = M.Grid((0.0, 0.0), 0.25, (16, 8), axisymmetric=axisymmetric)
+    x = M.lattice((0.1, 0.6), (3.0, 1.6), 0.125)
+    vol = M.ring_volumes(x, 0.125) if axisymmetric else np.full(len(x), 0.125**2)
+    v = np.random.default_rng(0).normal(0.0, 0.3, x.shape)
+    p = M.particles(x, v, 1000.0 * vol, vol, axisymmetric=axisymmetric)
+    walls = M.BoxWalls((("slip", "slip"), ("sticky", "none")), 1)
+    gravity = M.UniformBodyForce(jnp.asarray([0.0, -9.8]))
+    model = M.mpm_model(grid, M.LinearElastic(1e4, 0.3, 1000.0), p, courant=0.4,
+                        scheme=scheme, boundaries=(walls,), body_force=gravity)
+    s = M.init_state(p)
+    ref = jax.jit(lambda m, s: jax.lax.fori_loop(0, 40, lambda i, s: M.step(m, s), s))(model, s)
+    out = M.over_slabs(model, s, 40, jax.devices()[:4])
+    return [float(jnp.max(jnp.abs(out.particles.x - ref.particles.x))),
+            float(jnp.max(jnp.abs(ref.particles.x - s.particles.x)))]
+
+print(json.dumps({f"{a}/{s}": case(a, s) for a, s in ((False, "usf"), (True, "musl"))}))
+"""
+
+
+@pytest.mark.slow
+def test_slabs_in_plane_strain_with_usf_and_in_axisymmetry():
+    """Over 4 balanced slabs along the first axis (r in axisymmetry, the axis condition on
+    slab 0), 40 steps of a 2D elastic body that moves about 1.4 m on 0.25 m cells, so its
+    particles cross slabs: the one-device positions to round-off (asserted 1e-12 m; measured
+    5.3e-16 with USF, 6.7e-16 axisymmetric)."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    p = subprocess.run(
+        [sys.executable, "-c", CHILD_2D], capture_output=True, text=True, env=env, timeout=600
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    for diff, moved in r.values():
+        assert diff < 1e-12 and moved > 1.0, r
+
+
 def test_a_particle_count_that_the_devices_do_not_divide_is_refused():
     import jax
 
