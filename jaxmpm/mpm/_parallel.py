@@ -42,7 +42,7 @@ from ..errors import require
 from ._blocks import count_blocks
 from ._model import MPM, step
 from ._shape import base_cell
-from ._slabs import balanced_edges, owner
+from ._slabs import balanced_edges, neighbours, owner
 from ._state import State
 
 #: The mesh axis's name.
@@ -216,7 +216,7 @@ def migrate(grid, p, ids, occupied):
         (i,) = jnp.nonzero(mask, size=cap, fill_value=0)
         return jax.tree.map(lambda a: a[i], record), jnp.arange(cap) < jnp.sum(mask)
 
-    to_right, to_left = [(i, i + 1) for i in range(nd - 1)], [(i + 1, i) for i in range(nd - 1)]
+    to_right, to_left = neighbours(nd)
     from_left = jax.lax.ppermute(pack(right), AXIS, to_right)
     from_right = jax.lax.ppermute(pack(left), AXIS, to_left)
     stay = occupied & ~left & ~right

@@ -32,6 +32,12 @@ def _edges(grid: Grid):
     return jnp.asarray(grid.slab_edges, jnp.int32)
 
 
+def neighbours(n: int):
+    """The permutations of a collective permute to the right and to the left neighbour
+    among ``n`` devices in a row (the ends send to nobody and receive zeros)."""
+    return [(i, i + 1) for i in range(n - 1)], [(i + 1, i) for i in range(n - 1)]
+
+
 def _width(grid: Grid):
     """Cells of this device's slab (traced)."""
     r = _rank(grid)
@@ -67,7 +73,7 @@ def exchange(grid: Grid, nodal, layout=None):
     nodes (on a block-sparse grid, ``layout``'s: the strips' nodes that a block of either
     box holds).  Linear, and its own transpose (the adjoint's scatters use it unchanged)."""
     s, n, ax = _width(grid), grid.slabs, grid.particle_axis
-    to_right, to_left = [(i, i + 1) for i in range(n - 1)], [(i + 1, i) for i in range(n - 1)]
+    to_right, to_left = neighbours(n)
     if not grid.block:
         a = nodal.reshape((grid.box[0], -1) + nodal.shape[1:])
         high = jax.lax.dynamic_slice_in_dim(a, s, 2)
