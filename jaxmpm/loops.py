@@ -33,7 +33,9 @@ import jax
 Checkpoints = None | int | Literal["all", "sqrt"]
 
 
-def _scan(body, init, length: int, checkpoints: Checkpoints, light_step: bool = False):
+def scan(body, init, length: int, checkpoints: Checkpoints = None, light_step: bool = False):
+    """``lax.scan(body, init, None, length)`` with the reverse-mode strategy ``checkpoints``
+    (``light_step``: see the module doc)."""
     if checkpoints is None:
         return jax.lax.scan(body, init, None, length=length)
     if checkpoints == "sqrt":
@@ -69,7 +71,7 @@ def repeated(
     module doc)."""
 
     def f(state):
-        final, _ = _scan(lambda c, _: (step(c), None), state, n, checkpoints, light_step)
+        final, _ = scan(lambda c, _: (step(c), None), state, n, checkpoints, light_step)
         return final
 
     return f
@@ -90,6 +92,6 @@ def trajectory(
         return c, observe(c)
 
     def f(state):
-        return _scan(body, state, n, checkpoints, light_step)
+        return scan(body, state, n, checkpoints, light_step)
 
     return f

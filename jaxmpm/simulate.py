@@ -36,14 +36,13 @@ from .impact import (
     GrazingConfig,
     Properties,
     Start,
-    budget,
-    coupled_step,
+    coupled_phase,
     gravity_for,
     initial,
     model_for,
     n_steps,
 )
-from .loops import Checkpoints, trajectory
+from .loops import Checkpoints
 from .mpm import AbstractRule, FusedAdjoint, FusedForward
 from .outcome import (
     Control,
@@ -129,16 +128,15 @@ def mpm_phase(
     steps: int | None = None,
 ):
     """``steps`` (default all) coupled steps of the MPM phase from ``start``: the final
-    state and the budget per step."""
-    model = model_for(cfg, mode.rule, properties)
-    run = trajectory(
-        lambda c: coupled_step(model, c),
+    state and the budget per step (over ``cfg.discretisation.slabs`` devices where that
+    is set: :func:`jaxmpm.impact.coupled_phase`)."""
+    return coupled_phase(
+        cfg,
+        model_for(cfg, mode.rule, properties),
+        start.coupled if isinstance(start, Start) else start,
         n_steps(cfg) if steps is None else steps,
-        lambda c: budget(c, model),
         checkpoints=mode.checkpoints,
-        light_step=True,
     )
-    return run(start.coupled if isinstance(start, Start) else start)
 
 
 def outcome(

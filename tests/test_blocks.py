@@ -180,3 +180,43 @@ def test_bad_block_grids_are_refused_before_anything_compiles():
     )
     with pytest.raises(ConfigError, match="reference"):
         dataclasses.replace(model, reference=column)
+
+
+def test_particles_sorted_by_block_run_as_unsorted_and_come_back_in_order():
+    """``block_order`` sorts particles by their base cell's block, then by the cell in it
+    (a stable permutation); the grazing phase with ``discretisation.sort`` steps the
+    reduced impact (150 s, with free flight and landing) on the particles so sorted (it
+    moves 630 of the 633) and hands them back in their order: the unsorted run's positions
+    and budgets to round-off (asserted 1e-12 relative; measured 2.3e-9 m on positions of
+    about 1e6 m, budgets 0 .. 3.1e-15), every particle's phase the same."""
+    from helpers import CFG
+
+    from jaxmpm.impact import initial, model_for
+    from jaxmpm.simulate import mpm_phase
+
+    cfg = CFG.replace(mpm_duration=150.0)
+    sort = dataclasses.replace(cfg.discretisation, sort=True)
+    start = initial(cfg.nominal(), cfg)
+    grid = model_for(cfg).grid
+    x = start.coupled.state.particles.x
+    order = np.asarray(M.block_order(grid, x))
+    np.testing.assert_array_equal(np.sort(order), np.arange(len(x)))
+    xi = (np.asarray(x) - np.asarray(grid.origin)) / grid.dx
+    cell = np.clip(np.floor(xi).astype(int), 0, np.asarray(grid.cells) - 1)[order]
+    blocks = -(-np.asarray(grid.cells) // 4)
+    key = np.ravel_multi_index(tuple((cell // 4).T), blocks) * 64
+    key += np.ravel_multi_index(tuple((cell % 4).T), (4, 4, 4))
+    assert np.all(np.diff(key) >= 0) and np.sum(order != np.arange(len(x))) > len(x) // 2
+    a, ha = jax.jit(lambda c: mpm_phase(cfg, c))(start.coupled)
+    b, hb = jax.jit(lambda c: mpm_phase(dataclasses.replace(cfg, discretisation=sort), c))(
+        start.coupled
+    )
+    np.testing.assert_array_equal(np.asarray(a.phase), np.asarray(b.phase))
+    assert np.sum(np.asarray(a.phase) != jaxmpm.impact.ON_GRID) > 10
+    scale = float(jnp.max(jnp.abs(a.state.particles.x)))
+    assert float(jnp.max(jnp.abs(a.state.particles.x - b.state.particles.x))) < 1e-12 * scale
+    for k in ha:
+        ref = np.asarray(ha[k])
+        np.testing.assert_allclose(
+            hb[k], ref, rtol=0, atol=1e-12 * max(np.max(np.abs(ref)), 1e-300)
+        )

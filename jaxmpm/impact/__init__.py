@@ -30,6 +30,8 @@ from ._library import constitutive_for as constitutive_for
 from ._library import material_names as material_names
 from ._library import materials as materials
 from ._library import strength_for as strength_for
+from ._phase import check_slabs as check_slabs
+from ._phase import coupled_phase as coupled_phase
 from ._properties import Properties as Properties
 from ._properties import check_properties as check_properties
 from ._properties import properties as properties

@@ -49,6 +49,9 @@ class Discretisation:
     dtype: str = "float32"
     block: int = 0  # nodes per block edge of a block-sparse MPM grid; 0: the dense box
     headroom: float = 2.0  # a block-sparse grid's capacity over the blocks used at the start
+    slabs: int = 0  # devices the MPM phase runs over, one slab of the grid's track axis each
+    slab_headroom: float = 2.0  # a device's particle slots over its slab's patch at the start
+    sort: bool = False  # the particles sorted by grid block at the start of every chunk
 
     def __post_init__(self):
         require(
@@ -65,6 +68,13 @@ class Discretisation:
         require(self.dtype in ("float32", "float64"), "dtype", self.dtype, "float32 or float64")
         require(self.block in (0, 2, 4, 8), "block", self.block, "0 (dense), 2, 4 or 8 nodes")
         require(self.headroom >= 1, "headroom", self.headroom, ">= 1")
+        require(
+            self.slabs == 0 or self.slabs >= 2,
+            "slabs",
+            self.slabs,
+            "0 (one device) or an integer >= 2 (devices)",
+        )
+        require(self.slab_headroom >= 1, "slab_headroom", self.slab_headroom, ">= 1")
 
     @property
     def dx(self) -> float:

@@ -200,14 +200,16 @@ def initial(params: ImpactParams, cfg, adjoint=None, props: Properties | None = 
     return Start(Coupled(st, phase), a.entry_time, axes, len(p.x))
 
 
-def coupled_step(model: MPM, c: Coupled) -> Coupled:
+def coupled_step(model: MPM, c: Coupled, held=None) -> Coupled:
     """One step: MPM for the particles on the grid, kick-drift-kick for the free ones,
-    landing for free ones that fall below the surface."""
+    landing for free ones that fall below the surface (``held``: the particles to step,
+    the others left as they are; None: all)."""
     p = c.state.particles
     R = SI["mars_radius"]
-    on = model.grid.contains(p.x) & (c.phase != LANDED)
+    live = c.phase != LANDED if held is None else (c.phase != LANDED) & held
+    on = model.grid.contains(p.x) & live
     new = step(model, c.state, active=on)
-    free = ~on & (c.phase != LANDED)
+    free = ~on & live
     xk, vk = kdk(model.body_force, p.x, p.v, model.dt)
     x = jnp.where(free[:, None], xk, new.particles.x)
     v = jnp.where(free[:, None], vk, new.particles.v)
@@ -219,33 +221,44 @@ def coupled_step(model: MPM, c: Coupled) -> Coupled:
     return Coupled(State(parts, new.time, new.step), phase.astype(jnp.int32))
 
 
-def budget(c: Coupled, model: MPM | None = None) -> dict[str, Array]:
+def budget(c: Coupled, model: MPM | None = None, held=None) -> dict[str, Array]:
     """Mass on the grid, in free flight and landed; total momentum; with ``model``, the
-    peak pressure on the grid and the melted mass of each material (for the budgets)."""
+    peak pressure on the grid and the melted mass of each material (for the budgets).
+    ``held``: the particles to count (None: all); with ``model``, the sums and the peak
+    are over the devices that share the particles (``model.grid.total``)."""
     p = c.state.particles
     m = p.mass.astype(jnp.float64) if jax.config.jax_enable_x64 else p.mass
+    if held is not None:
+        m = jnp.where(held, m, 0.0)
+    total = (lambda x, op="sum": x) if model is None else model.grid.total
     rows = {
         "time": c.state.time,
-        "mass_on_grid": jnp.sum(jnp.where(c.phase == ON_GRID, m, 0.0)),
-        "mass_free": jnp.sum(jnp.where(c.phase == FREE, m, 0.0)),
-        "mass_landed": jnp.sum(jnp.where(c.phase == LANDED, m, 0.0)),
-        "momentum": jnp.sum(m[:, None] * p.v.astype(m.dtype), 0),
+        "mass_on_grid": total(jnp.sum(jnp.where(c.phase == ON_GRID, m, 0.0))),
+        "mass_free": total(jnp.sum(jnp.where(c.phase == FREE, m, 0.0))),
+        "mass_landed": total(jnp.sum(jnp.where(c.phase == LANDED, m, 0.0))),
+        "momentum": total(jnp.sum(m[:, None] * p.v.astype(m.dtype), 0)),
     }
     if model is not None:
         mats = model.materials
         on = c.phase == ON_GRID
-        rows["peak_pressure"] = jnp.max(jnp.where(on, -jnp.mean(p.stress[:, :3], -1), 0.0))
+        if held is not None:
+            on = on & held
+        pressure = jnp.max(jnp.where(on, -jnp.mean(p.stress[:, :3], -1), 0.0))
+        rows["peak_pressure"] = total(pressure, "max")
         melted = (
             mats.melted(p.material, p.energy)
             if hasattr(mats, "melted")
             else jnp.zeros(p.material.shape, bool)
         )
         ids = jnp.arange(mats.count, dtype=p.material.dtype)
-        rows["melted_mass"] = jnp.sum(
-            jnp.where(melted[:, None] & (p.material[:, None] == ids[None]), m[:, None], 0.0), 0
+        rows["melted_mass"] = total(
+            jnp.sum(
+                jnp.where(melted[:, None] & (p.material[:, None] == ids[None]), m[:, None], 0.0),
+                0,
+            )
         )
-        if model.grid.block:  # how full the block-sparse grid is
-            rows["grid_blocks"] = stencil(model.grid, p.x, on).layout.count
+        if model.grid.block:  # how full the block-sparse grid is (over all devices)
+            rows["grid_blocks"] = total(stencil(model.grid, p.x, on).layout.count)
     return rows
 
 

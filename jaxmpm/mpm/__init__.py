@@ -33,6 +33,7 @@ from ._musl import MAX_COURANT as MAX_COURANT
 from ._musl import signal_speed as signal_speed
 from ._parallel import over_devices as over_devices
 from ._parallel import over_slabs as over_slabs
+from ._parallel import slab_trajectory as slab_trajectory
 from ._reference import AbstractReference as AbstractReference
 from ._reference import ColumnReference as ColumnReference
 from ._reference import RadialReference as RadialReference
@@ -41,6 +42,7 @@ from ._seeding import box as box
 from ._seeding import lattice as lattice
 from ._seeding import ring_volumes as ring_volumes
 from ._shape import Stencil as Stencil
+from ._shape import block_order as block_order
 from ._shape import hessian_apply as hessian_apply
 from ._shape import stencil as stencil
 from ._shape import stencil_hessian as stencil_hessian

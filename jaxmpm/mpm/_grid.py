@@ -204,7 +204,10 @@ class Grid(eqx.Module):
         the particles; ``x`` itself on one device."""
         if self.particle_axis is None:
             return x
-        return (jax.lax.psum if op == "sum" else jax.lax.pmax)(x, self.particle_axis)
+        if op == "sum":
+            return jax.lax.psum(x, self.particle_axis)
+        # the largest of every device's (pmax has no derivative rule; an all-gather has)
+        return jnp.max(jax.lax.all_gather(x, self.particle_axis), axis=0)
 
     @property
     def upper(self) -> tuple[float, ...]:

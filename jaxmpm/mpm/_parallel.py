@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
-from ..errors import require
+from ..errors import concrete, require
 from ._blocks import count_blocks
 from ._model import MPM, step
 from ._shape import base_cell
@@ -53,12 +53,15 @@ def over_devices(
     run: Callable[[MPM, State], State], model: MPM, state: State, devices=None
 ) -> State:
     """``run(model, state)`` as one simulation with the particles split over ``devices``
-    (all of this process's devices if None): ``run`` is any function of an MPM model and a
-    state that returns a state, a loop of :func:`jaxmpm.mpm.step` for instance. The result
+    (None: all devices, those of every process under ``jax.distributed``, where each
+    process passes the same state): ``run`` is any function of an MPM model and a state
+    that returns a state, a loop of :func:`jaxmpm.mpm.step` for instance. The result
     equals the one-device run's to round-off (the sums over devices change the order of
     additions); jit, ``grad`` and ``jvp`` apply. The particle count must be a multiple of
-    the device count (checked before anything compiles)."""
-    devices = list(jax.local_devices() if devices is None else devices)
+    the device count (checked before anything compiles). Over several processes the
+    result is a global array: ``jax.experimental.multihost_utils.process_allgather``
+    brings it to each."""
+    devices = list(jax.devices() if devices is None else devices)
     n = state.particles.x.shape[0]
     require(
         n % len(devices) == 0,
@@ -97,7 +100,8 @@ def over_slabs(
     edges=None,
 ) -> State:
     """``steps`` MPM steps of ``state`` as one simulation with the grid cut into one slab
-    per device along its first axis (all of this process's devices if None), each device
+    per device along its first axis (None: all devices, those of every process under
+    ``jax.distributed``, where each process passes the same state), each device
     stepping the particles in its slab; the same as ``steps`` calls of
     :func:`jaxmpm.mpm.step` on one device, to round-off, with the particles in their
     original order.  jit, ``grad`` and ``jvp`` apply, with every derivative rule.
@@ -112,27 +116,75 @@ def over_slabs(
     in a slab, a capacity below the start's particles in one slab.  A step after which
     more particles are in one slab than its capacity stops with the reason, as does a
     particle that leaves the grid."""
-    devices = list(jax.local_devices() if devices is None else devices)
+    final, _, _ = slab_trajectory(
+        model, state, steps, devices=devices, capacity=capacity, balance=balance, edges=edges
+    )
+    return final
+
+
+def _mpm_step(model, state, extra, held):
+    return step(model, state, held), extra
+
+
+def _scan(body, init, length):
+    return jax.lax.scan(body, init, None, length=length)
+
+
+def slab_trajectory(
+    model: MPM,
+    state: State,
+    steps: int,
+    extra=None,
+    advance: Callable = _mpm_step,
+    observe: Callable | None = None,
+    *,
+    devices=None,
+    capacity: int | None = None,
+    balance: bool = True,
+    edges=None,
+    sizing=None,
+    headroom: float = 2.0,
+    off_grid: bool = False,
+    loop: Callable = _scan,
+):
+    """The loop of :func:`over_slabs` for steps that do more than MPM: ``(state, extra,
+    observed)`` after ``steps`` calls of ``advance(model, state, extra, held) -> (state,
+    extra)`` on each device's slots (``held``: the slots that hold a particle; the default
+    is one MPM step of those), with every particle moved to the device of its slab after
+    each call.  ``extra`` is a pytree of arrays with one row per particle that travel with
+    them (None: none); ``observe(model, state, extra, held)``, if given, is taken after
+    every step, its sums over the particles written with ``model.grid.total`` (which sums
+    over the devices), and comes back stacked over the steps as on one device.
+
+    ``sizing``: positions (NumPy, ``(m, dim)``, ``m`` at most the particles) that size the
+    slabs and the capacity instead of the state's (which must otherwise be concrete for
+    balanced slabs and the default capacity): the default capacity is then ``headroom``
+    times the most in one slab plus the ``n - m`` particles that ``sizing`` leaves out.
+    ``off_grid``: particles may leave the grid (a free flight in ``advance``); the slab of
+    one off the grid is that of its nearest cell.  ``loop(body, init, length)``: the scan
+    of the steps (default ``lax.scan``; a checkpointed scan for reverse mode).  The other
+    arguments are :func:`over_slabs`'s."""
+    devices = list(jax.devices() if devices is None else devices)
     nd, n = len(devices), state.particles.count
     require(model.reference is None, "reference state over slabs", model.reference, "None")
     require(steps >= 0, "steps", steps, "an integer >= 0")
-    try:  # before anything compiles, where the positions are known
-        with jax.ensure_compile_time_eval():
-            cell = base_cell(model.grid, jnp.asarray(state.particles.x))[0][:, 0]
-            cell = np.asarray(cell)
-    except jax.errors.TracerArrayConversionError:  # traced positions: checked in the run
-        cell = None
+    x = concrete(state.particles.x) if sizing is None else np.asarray(sizing)
+    if x is None:  # traced positions: checked in the run
         require(capacity is not None, "slab capacity", None, "a particle count under jit")
-    if edges is None and balance and cell is not None:
+    else:
+        require(len(x) <= n, "slab sizing particles", len(x), f"at most the {n} particles")
+        with jax.ensure_compile_time_eval():
+            cell = np.asarray(base_cell(model.grid, jnp.asarray(x))[0][:, 0])
+    if edges is None and balance and x is not None:
         edges = balanced_edges(model.grid.cells[0], nd, cell)
     grid = model.grid.over(AXIS, nd, edges)  # checks the slabs' widths
-    if cell is not None:
+    if x is not None:
         slab = np.searchsorted(np.asarray(grid.slab_edges[1:-1]), cell, side="right")
-        counts = np.bincount(slab, None, nd)
+        most = int(np.bincount(slab, None, nd).max())
         if grid.block:  # each slab's box: the grid's headroom over the blocks it touches
-            grid = _slab_blocks(grid, np.asarray(state.particles.x), slab)
-        most = int(counts.max())
-        capacity = min(n, 2 * most) if capacity is None else int(capacity)
+            grid = _slab_blocks(grid, x, slab)
+        if capacity is None:
+            capacity = min(n, int(np.ceil(headroom * most)) + n - len(x))
         require(
             capacity >= most,
             "slab capacity",
@@ -145,10 +197,10 @@ def over_slabs(
     held = jnp.sum(own[None] == jnp.arange(nd)[:, None], axis=1)
     slot = jnp.arange(capacity)[None] < held[:, None]
     ids = jnp.where(slot, take, n).astype(jnp.int32).reshape(-1)
-    particles = jax.tree.map(lambda a: a[take.reshape(-1)], state.particles)
+    particles, extra = jax.tree.map(lambda a: a[take.reshape(-1)], (state.particles, extra))
     arrays, static = eqx.partition(eqx.tree_at(lambda m: m.grid, model, grid), eqx.is_array)
 
-    def body(arrays, p, ids, occupied, time, count, held):
+    def body(arrays, p, extra, ids, occupied, time, count, held):
         m = eqx.combine(arrays, static)
         over = m.grid.total(jnp.sum(held > capacity, dtype=jnp.int32))
         p = eqx.error_if(
@@ -159,28 +211,33 @@ def over_slabs(
         )
 
         def one(carry, _):
-            s, ids, occupied = carry
-            s = step(m, s, occupied)
-            p, ids, occupied = migrate(m.grid, s.particles, ids, occupied)
-            return (State(particles=p, time=s.time, step=s.step), ids, occupied), None
+            s, extra, ids, occupied = carry
+            s, extra = advance(m, s, extra, occupied)
+            p, (ids, extra), occupied = migrate(
+                m.grid, s.particles, (ids, extra), occupied, off_grid
+            )
+            s = State(particles=p, time=s.time, step=s.step)
+            seen = None if observe is None else observe(m, s, extra, occupied)
+            return (s, extra, ids, occupied), seen
 
         s0 = State(particles=p, time=time, step=count)
-        (s, ids, occupied), _ = jax.lax.scan(one, (s0, ids, occupied), None, length=steps)
-        return s.particles, ids, occupied, s.time, s.step
+        (s, extra, ids, occupied), seen = loop(one, (s0, extra, ids, occupied), steps)
+        return s.particles, extra, ids, occupied, s.time, s.step, seen
 
     split, whole = PartitionSpec(AXIS), PartitionSpec()
     f = jax.shard_map(
         body,
         mesh=Mesh(np.array(devices), (AXIS,)),
-        in_specs=(jax.tree.map(lambda _: whole, arrays), split, split, split, whole, whole, split),
-        out_specs=(split, split, split, whole, whole),
+        in_specs=(jax.tree.map(lambda _: whole, arrays),) + (split,) * 4 + (whole, whole, split),
+        out_specs=(split,) * 4 + (whole,) * 3,
         check_vma=False,  # as in over_devices
     )
-    p, ids, occupied, time, count = f(
-        arrays, particles, ids, slot.reshape(-1), state.time, state.step, held
+    p, extra, ids, occupied, time, count, seen = f(
+        arrays, particles, extra, ids, slot.reshape(-1), state.time, state.step, held
     )
     order = jnp.argsort(jnp.where(occupied, ids, n))[:n]  # the particles, in their order
-    return State(particles=jax.tree.map(lambda a: a[order], p), time=time, step=count)
+    p, extra = jax.tree.map(lambda a: a[order], (p, extra))
+    return State(particles=p, time=time, step=count), extra, seen
 
 
 def _slab_blocks(grid, x, slab):
@@ -202,15 +259,19 @@ def _slab_blocks(grid, x, slab):
     return dataclasses.replace(grid, capacity=min(grid.capacity, int(np.ceil(ratio * most)) + 1))
 
 
-def migrate(grid, p, ids, occupied):
-    """The particles that a step moved into a neighbour's slab, moved to it: packed into
-    a buffer each way, sent by a collective permute, and put into the receiver's empty
-    slots.  Stops the run where a slab has no room, or a particle left the grid."""
+def migrate(grid, p, carried, occupied, off_grid: bool = False):
+    """The particles that a step moved into a neighbour's slab, moved to it with what they
+    carry (a pytree of per-particle arrays): packed into a buffer each way, sent by a
+    collective permute, and put into the receiver's empty slots.  Stops the run where a
+    slab has no room, where a particle crossed more than one slab, or (unless
+    ``off_grid``, where a particle off the grid belongs to its nearest cell's slab) where
+    one left the grid."""
     r, nd, cap = jax.lax.axis_index(AXIS), grid.slabs, occupied.shape[0]
     own = owner(grid, base_cell(grid, p.x)[0][:, 0])
+    far = grid.total(jnp.sum(occupied & (jnp.abs(own - r) > 1), dtype=jnp.int32))
     lost = grid.total(jnp.sum(occupied & ~grid.contains(p.x), dtype=jnp.int32))
     left, right = occupied & (own < r), occupied & (own > r)
-    record = (p, ids)
+    record = (p, carried)
 
     def pack(mask):
         (i,) = jnp.nonzero(mask, size=cap, fill_value=0)
@@ -227,7 +288,7 @@ def migrate(grid, p, ids, occupied):
     full = grid.total(
         (jnp.sum(arriving, dtype=jnp.int32) > jnp.sum(~stay, dtype=jnp.int32)).astype(jnp.int32)
     )
-    p, ids = jax.tree.map(lambda a, b: a.at[target].set(b, mode="drop"), record, incoming)
+    p, carried = jax.tree.map(lambda a, b: a.at[target].set(b, mode="drop"), record, incoming)
     occupied = stay.at[target].set(True, mode="drop")
     occupied = eqx.error_if(
         occupied,
@@ -235,6 +296,12 @@ def migrate(grid, p, ids, occupied):
         f"jaxmpm: more particles in one slab than its capacity ({cap}); raise the capacity",
     )
     occupied = eqx.error_if(
-        occupied, lost > 0, "jaxmpm: a particle left the grid; enlarge the grid or add walls"
+        occupied,
+        far > 0,
+        "jaxmpm: a particle crossed more than one slab in a step; use wider slabs",
     )
-    return p, ids, occupied
+    if not off_grid:
+        occupied = eqx.error_if(
+            occupied, lost > 0, "jaxmpm: a particle left the grid; enlarge the grid or add walls"
+        )
+    return p, carried, occupied

@@ -55,6 +55,17 @@ def base_cell(grid: Grid, x):
     return base, xi
 
 
+def block_order(grid: Grid, x, block: int = 4) -> Int[Array, " n"]:
+    """The order that sorts particles at ``x`` by the block of their base cell (blocks of
+    the grid's block size, or of ``block`` cells on a dense grid), then by the cell in the
+    block: neighbours in memory then scatter to neighbouring nodes.  Stable; traceable."""
+    b = grid.block or block
+    cell = base_cell(grid, x)[0]
+    blocks = tuple(-(-c // b) for c in grid.cells)
+    key = _blocks.ravel(cell // b, blocks) * b**grid.dim + _blocks.ravel(cell % b, (b,) * grid.dim)
+    return jnp.argsort(key, stable=True).astype(jnp.int32)
+
+
 def _factors(grid: Grid, x):
     """Base cell, one-dimensional factors ``w_d(a_d)`` and their derivatives ``dw_d/dx_d``
     of every particle at every node of its cell: ``(n, dim)``, ``(n, k, dim)`` twice."""

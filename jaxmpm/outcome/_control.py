@@ -17,8 +17,8 @@ import jax
 import numpy as np
 from jaxtyping import Array
 
-from ..impact import LANDED, Coupled, Properties, coupled_step, initial, model_for, n_steps
-from ..loops import Checkpoints, repeated
+from ..impact import LANDED, Coupled, Properties, coupled_phase, initial, model_for, n_steps
+from ..loops import Checkpoints
 from ..mpm import AbstractRule, Autodiff
 from ._surface import smooth_surface, surface
 
@@ -43,8 +43,7 @@ def control_final(
     c = start.coupled
     c = eqx.tree_at(lambda q: q.phase, c, c.phase.at[n_patch:].set(LANDED))
     model = model_for(cfg, rule, props)
-    run = repeated(lambda c: coupled_step(model, c), n_steps(cfg), checkpoints, light_step=True)
-    return run(c), n_patch
+    return coupled_phase(cfg, model, c, n_steps(cfg), False, checkpoints)[0], n_patch
 
 
 def control_surfaces(cfg, final: Coupled, n_patch: int) -> Control:
