@@ -3,7 +3,9 @@
 Bounded parameters are searched through smooth transforms of unbounded ``u``:
 
 * angle ``= (pi / 2) sigmoid(u)`` in (0, 90 deg];
-* speed ``= v_esc + s0 softplus(u)`` above Mars's escape speed (``s0 = 1 km/s``);
+* speed ``= v_min + s0 softplus(u)`` above ``min_speed`` (``s0 = 1 km/s``; by default Mars's
+  escape speed, hyperbolic approaches only; 0 lets the search reach bound orbits too,
+  approached from their apoapsis);
 * mass ``= m0 exp(u)`` positive (``m0`` the configuration's nominal mass).
 
 Gradients: forward mode by default (``jax.jacfwd`` over the 3 parameters: memory does not
@@ -77,7 +79,8 @@ class Transform(NamedTuple):
             raise ConfigError(f"angle = {math.degrees(a)!r} deg is invalid: must be in (0, 90]")
         if not v > self.v_min:
             raise ConfigError(
-                f"speed = {v!r} m/s is invalid: must be above the escape speed {self.v_min:.1f} m/s"
+                f"speed = {v!r} m/s is invalid: must be above min_speed = {self.v_min:.1f} m/s "
+                f"(Mars's escape speed is {SI['mars_escape_speed']:.1f})"
             )
         if not m > 0:
             raise ConfigError(f"mass = {m!r} kg is invalid: must be > 0")
@@ -235,12 +238,17 @@ def check_free(free) -> tuple[str, ...]:
 
 
 def perturbed_starts(
-    x0, n: int, spread: float = 0.3, seed: int = 0, free=NAMES
+    x0,
+    n: int,
+    spread: float = 0.3,
+    seed: int = 0,
+    free=NAMES,
+    min_speed: float = SI["mars_escape_speed"],
 ) -> list[np.ndarray]:
     """``n`` starts: ``x0`` and ``n - 1`` perturbations of it (the angle by a normal relative
-    ``spread``, clipped to its bounds; the speed above escape log-normally by ``spread``, the
-    mass by ``3 * spread``); only the parameters in ``free`` are perturbed (the others are
-    held fixed by the fit)."""
+    ``spread``, clipped to its bounds; the speed above ``min_speed`` log-normally by
+    ``spread``, the mass by ``3 * spread``); only the parameters in ``free`` are perturbed
+    (the others are held fixed by the fit)."""
     free = check_free(free)
     rng = np.random.default_rng(seed)
     out = [np.asarray(x0, float)]
@@ -250,8 +258,7 @@ def perturbed_starts(
         if "angle" in free:
             a = float(np.clip(a * (1 + spread * da), 1e-3, math.pi / 2))
         if "speed" in free:
-            vmin = SI["mars_escape_speed"]
-            v = vmin + (v - vmin) * float(np.exp(spread * dv))
+            v = min_speed + (v - min_speed) * float(np.exp(spread * dv))
         if "mass" in free:
             m = m * float(np.exp(spread * 3 * dm))
         out.append(np.asarray([a, v, m]))
@@ -272,6 +279,7 @@ def fit(
     weights: Weights = Weights(),
     tol: float = 0.0,
     free=NAMES,
+    min_speed: float = SI["mars_escape_speed"],
     out: str | None = None,
     progress: bool = True,
 ) -> FitResult:
@@ -289,6 +297,9 @@ def fit(
             bounded memory), or a :class:`jaxmpm.ForwardMode` / :class:`jaxmpm.ReverseMode`.
         free: the parameters fitted (a subset of ``("angle", "speed", "mass")``); the
             others keep each start's values.
+        min_speed: the lowest speed searched [m/s]: Mars's escape speed by default
+            (hyperbolic approaches); below it the approach is a bound orbit from its
+            apoapsis (0: every speed).
         out: HDF5 path written as the fit goes (see docs/file-format.md).
     """
     if optimizer not in OPTIMIZERS:
@@ -332,7 +343,9 @@ def fit(
     free = check_free(free)
     mask = tuple(n in free for n in NAMES)
     base = base if base is not None else cfg.nominal()
-    tf = Transform(mass_scale=float(cfg.nominal_mass))
+    if not (math.isfinite(min_speed) and min_speed >= 0):
+        raise ConfigError(f"min_speed = {min_speed!r} is invalid: must be a finite number >= 0")
+    tf = Transform(mass_scale=float(cfg.nominal_mass), v_min=float(min_speed))
     us = [tf.unbounded(s) for s in starts]  # checks the bounds before compiling
     mode = as_mode(mode)
     f = objective(target, cfg, base, tf, weights, mode, mask)
@@ -350,6 +363,7 @@ def fit(
                 **adam,
                 "steps": steps,
                 "free": list(free),
+                "min_speed": float(min_speed),
             },
         )
         if out

@@ -59,8 +59,15 @@ def test_zone_entry_is_exact(run):
 
 
 @pytest.mark.slow
-def test_entry_state_gradients_match_central_differences():
-    base = jnp.asarray([np.radians(15.0), 10e3, 1.78e18])
+@pytest.mark.parametrize("speed", [10e3, 3.4e3])
+def test_entry_state_gradients_match_central_differences(speed):
+    """Hyperbolic (10 km/s) and bound (3.4 km/s, from the apoapsis: the start event is the
+    radial velocity's zero) approaches alike: jacfwd against central differences to 1e-5 of
+    each row's scale; jacrev against jacfwd to 1e-8 relative on the hyperbolic orbit
+    (measured 1.7e-11) and 1e-7 on the bound one, where the entry time's derivative with
+    respect to the angle differs between the modes by 1.8e-8 (2.3e-8 with the root finder's
+    tolerance 100 times looser, so not that tolerance; not traced further)."""
+    base = jnp.asarray([np.radians(15.0), speed, 1.78e18])
 
     def entry(p, adjoint=None):
         imp = A.Impactor(
@@ -90,8 +97,53 @@ def test_entry_state_gradients_match_central_differences():
     )
     scale = np.abs(J).max(axis=1, keepdims=True)
     assert np.all(np.abs(J - fd) <= 1e-5 * scale + 1e-12), (J, fd)
-    np.testing.assert_allclose(Jr, J, rtol=1e-8, atol=1e-12 * np.abs(J).max())
+    rtol = 1e-8 if speed > SI["mars_escape_speed"] else 1e-7
+    np.testing.assert_allclose(Jr, J, rtol=rtol, atol=1e-12 * np.abs(J).max())
     assert np.all(np.abs(J[:, 0]) > 0)  # the angle moves the entry state
+
+
+@pytest.mark.parametrize("speed", [3.4e3, 4.5e3])
+def test_a_bound_orbit_starts_at_its_apoapsis_as_kepler_says(run, speed):
+    """Below the escape speed (5027 m/s) the approach is a bound orbit: it starts at its
+    apoapsis, where Kepler's elements of the contact state put it (radius ``a (1 + e)``,
+    zero radial velocity, ``(M_c + pi) / n`` before contact, ``M_c`` the mean anomaly at
+    contact; asserted 1e-9 relative, 1e-9 of the speed, 1e-6 s; measured 3.0e-11, 2.6e-12
+    and 8.0e-8 s at 3.4 km/s), and it meets the requested contact state as the hyperbolic
+    one does, with an exact zone entry.  At 3.4 km/s (e = 0.19) the apoapsis is 425 km up,
+    20 minutes before contact; at 4.5 km/s (e = 0.64) it is at 4.47 planet radii, 3.6 hours
+    before, both below the start distance (8 radii)."""
+    from jaxmpm.gravity import orbits
+
+    imp = _imp(10.0, speed)
+    ap = run(imp)
+    r0, v0 = A.contact_state(imp)
+    mu = SI["G"] * (SI["mars_mass"] + float(imp.params.mass))
+    el = orbits.elements(np.asarray(r0), np.asarray(v0), mu)
+    assert float(el.e) < 1 and float(el.apoapsis) < START
+    r_s, v_s = np.asarray(ap.start_r), np.asarray(ap.start_v)
+    np.testing.assert_allclose(np.linalg.norm(r_s), float(el.apoapsis), rtol=1e-9)
+    assert abs(np.dot(r_s, v_s)) / np.linalg.norm(r_s) < 1e-9 * speed
+    n = np.sqrt(mu / float(el.a) ** 3)
+    np.testing.assert_allclose(
+        float(ap.start_time), -(float(el.mean_anomaly) + np.pi) / n, atol=1e-6
+    )
+    t_c, r_c, v_c = A.contact_from_start(imp, ap)
+    assert abs(float(t_c)) < 1e-6
+    assert np.linalg.norm(np.asarray(r_c - r0)) / np.linalg.norm(r0) < 1e-6
+    assert np.linalg.norm(np.asarray(v_c - v0)) / np.linalg.norm(v0) < 1e-6
+    site = R * np.asarray(A.local_frame(imp.latitude, imp.longitude)[0])
+    r_i = float(A.impactor_radius(imp.params.mass, imp.params.density))
+    d = np.linalg.norm(np.asarray(ap.entry_r) - site)
+    np.testing.assert_allclose(d, ZONE + r_i, rtol=1e-10)
+    assert float(ap.start_time) < float(ap.entry_time) < 0.0
+
+
+def test_a_bound_orbit_whose_apoapsis_lies_in_the_zone_stops_with_the_reason():
+    """A vertical impact below the escape speed rises and falls along one line: its
+    apoapsis, 100 km up at 0.85 km/s, lies inside a 300 km zone."""
+    imp = _imp(90.0, 850.0)
+    with pytest.raises(Exception, match="starts inside the collision zone"):
+        jax.block_until_ready(A.approach(imp, start_distance=START, zone_radius=ZONE))
 
 
 @pytest.mark.parametrize(

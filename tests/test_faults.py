@@ -266,10 +266,40 @@ def test_an_interrupt_before_the_first_chunk_is_the_files_status(tmp_path, capsy
         assert f.attrs["status"] == "interrupted" and f.attrs["steps_done"] == 0
 
 
-def test_a_bound_approach_is_refused_by_run_as_by_fit(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "value, words",
+    [
+        ("1", "must be 0 or an integer from 2 to the devices of this process"),
+        ("2", "must be at most the number of devices of this process"),
+    ],
+)
+def test_slabs_that_this_process_cannot_run_are_refused_before_it_starts(
+    tmp_path, capsys, value, words
+):
+    """The MPM phase over more devices than the process has (one here), or over one slab:
+    one line naming ``slabs`` and what is valid, and no file."""
     out = tmp_path / "x.h5"
-    assert main(["run", "grazing-mars", "--out", str(out), "--set", "speed=3000"]) == 2
-    assert "escape speed" in one_line(capsys)
+    assert main(["run", "grazing-mars", "--out", str(out), "--set", f"slabs={value}"]) == 2
+    line = one_line(capsys)
+    assert line.startswith(f"jaxmpm: error: slabs = {value} is invalid") and words in line, line
+    assert value == "1" or "xla_force_host_platform_device_count=2 before JAX starts" in line
+    assert not out.exists()
+
+
+def test_a_speed_that_no_approach_has_is_refused_by_run_as_by_fit(tmp_path, capsys):
+    """Run refuses a speed of 0 (any positive speed has an approach: bound below Mars's
+    escape speed); fit refuses a start below its ``--min-speed`` (by default the escape
+    speed), and a negative ``--min-speed``, each in one line before anything compiles."""
+    out = tmp_path / "x.h5"
+    assert main(["run", "grazing-mars", "--out", str(out), "--set", "speed=0"]) == 2
+    assert "speed = 0.0 is invalid: must be > 0" in one_line(capsys)
+    fit = ["fit", "valles", "--out", str(out), "--set", "speed=3000"]
+    assert main(fit) == 2
+    line = one_line(capsys)
+    assert "speed = 3000.0 m/s is invalid: must be above min_speed" in line, line
+    assert main([*fit, "--min-speed", "-1"]) == 2
+    assert "--min-speed = -1.0 is invalid" in one_line(capsys)
+    assert not out.exists()
 
 
 def test_the_library_logs_and_the_command_sets_the_level(capsys):

@@ -144,6 +144,12 @@ def cmd_fit(args) -> int:
                 "left out with --optimizer lbfgs (its line search sets the step)",
             ),
             (
+                "--min-speed",
+                args.min_speed,
+                math.isfinite(args.min_speed) and args.min_speed >= 0,
+                "a finite number >= 0 [m/s]",
+            ),
+            (
                 "--slice",
                 args.slice,
                 args.slice == 0 or (args.slice >= 3 and args.slice % 2),
@@ -163,7 +169,7 @@ def cmd_fit(args) -> int:
     p = setup.params
     x0 = np.asarray([float(p.angle), float(p.speed), float(p.mass)])
     truth = _truth(args.target, scenario) if _run_file(args.target) else None
-    starts = perturbed_starts(x0, args.starts, free=free)
+    starts = perturbed_starts(x0, args.starts, free=free, min_speed=args.min_speed)
 
     def job():
         # --set checkpoints picks the reverse mode's checkpointing (default "sqrt")
@@ -182,6 +188,7 @@ def cmd_fit(args) -> int:
             learning_rate=args.lr,
             mode=mode,
             free=free,
+            min_speed=args.min_speed,
             out=args.out,
             progress=not args.quiet,
         )

@@ -15,6 +15,14 @@ the start distance, then forward from there until the impactor's sphere enters t
 collision zone (a sphere of radius ``zone_radius`` about the contact point): a continuous
 ``diffrax.Event`` located by a root finder, so the entry time and state are exact and
 differentiable.  Times are measured from first contact (``t = 0``).
+
+Above the escape speed the orbit is hyperbolic: the impactor comes from far away, and the
+approach starts at ``start_distance``.  Below it the orbit is bound (a satellite whose
+orbit meets the planet): the backward solve stops at whichever comes first, the start
+distance or the apoapsis (where the radial velocity ``r . v`` vanishes), so a low orbit
+starts from its apoapsis.  On a two-body orbit that meets the planet every revolution
+does, so there is no earlier revolution to start from: an orbit decayed into the planet
+(by drag, by tides) needs those forces, which the approach does not have.
 """
 
 from __future__ import annotations
@@ -82,12 +90,7 @@ def impact_params(angle, speed, mass, density=3000.0, azimuth=math.radians(105.0
 #: only (false for NaN), for NumPy and traced arrays alike.
 PARAM_RANGES = (
     ("angle", lambda a: (a > 0) & (a <= math.pi / 2 + 1e-6), "in (0, pi/2] rad"),
-    (
-        "speed",
-        lambda a: (a > SI["mars_escape_speed"]) & (a < np.inf),
-        f"finite and above Mars's escape speed, {SI['mars_escape_speed']:.1f} m/s (the "
-        "approach is a hyperbolic two-body orbit)",
-    ),
+    ("speed", lambda a: (a > 0) & (a < np.inf), "finite and > 0 [m/s]"),
     ("mass", lambda a: (a > 0) & (a < np.inf), "finite and > 0 [kg]"),
     ("density", lambda a: (a > 0) & (a < np.inf), "finite and > 0 [kg/m^3]"),
     ("azimuth", lambda a: (a > -np.inf) & (a < np.inf), "finite [rad]"),
@@ -180,6 +183,15 @@ def _at_sphere(t, y, args, **kw):
     return jnp.sqrt(jnp.sum((y[0] - centre) ** 2)) - radius
 
 
+def _at_sphere_or_apoapsis(t, y, args, **kw):
+    """Zero at the first of the sphere's crossing and an apoapsis, going backward from
+    contact, where both functions are negative: the radial velocity ``r . v / |r|``
+    (continuous through an apoapsis, also on a radial orbit; only its sign and its zero
+    matter here) vanishes at an apoapsis of a bound orbit."""
+    radial = jnp.sum(y[0] * y[1]) / jnp.sqrt(jnp.sum(y[0] * y[0]))
+    return jnp.maximum(_at_sphere(t, y, args), radial)
+
+
 _SOLVER = diffrax.Dopri8()
 # robust at grazing crossings
 _ROOT = optx.Bisection(rtol=1e-12, atol=1e-7, expand_if_necessary=True)
@@ -187,10 +199,12 @@ _CENTRE = np.zeros(3)
 
 
 @eqx.filter_jit
-def _solve(y0, t0, t1, mu, centre, radius, rtol, adjoint=None):
+def _solve(y0, t0, t1, mu, centre, radius, rtol, adjoint=None, apoapsis=False):
     """The two-body orbit from ``y0`` at ``t0`` towards ``t1`` until it crosses the sphere
-    ``|r - centre| = radius``.  Jitted on its own so that its trace (the diffrax solve) is
-    cached: every ``simulate`` traced in one process traces it once per signature."""
+    ``|r - centre| = radius`` (or, with ``apoapsis``, an apoapsis, if that comes first).
+    Jitted on its own so that its trace (the diffrax solve) is cached: every ``simulate``
+    traced in one process traces it once per signature."""
+    cond = _at_sphere_or_apoapsis if apoapsis else _at_sphere
     return diffrax.diffeqsolve(
         diffrax.ODETerm(_kepler),
         _SOLVER,
@@ -200,7 +214,7 @@ def _solve(y0, t0, t1, mu, centre, radius, rtol, adjoint=None):
         y0,
         args=(mu, centre, radius),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol * 1e-3),
-        event=diffrax.Event(_at_sphere, root_finder=_ROOT),
+        event=diffrax.Event(cond, root_finder=_ROOT),
         saveat=diffrax.SaveAt(t1=True),
         max_steps=100_000,
         adjoint=adjoint or diffrax.RecursiveCheckpointAdjoint(),
@@ -218,10 +232,12 @@ def approach(
     max_time: float = 30 * 86400.0,
     adjoint: diffrax.AbstractAdjoint | None = None,
 ) -> Approach:
-    """The approach from ``start_distance`` (from the planet centre) [m] to zone entry.
+    """The approach from ``start_distance`` (from the planet centre) [m], or from the
+    apoapsis of a bound orbit that lies nearer, to zone entry.
 
     ``zone_radius`` [m] is the radius of the collision zone about the contact point.
-    Refused before anything compiles if the start point would lie inside the zone.
+    Refused before anything compiles if the start distance would lie inside the zone; a
+    bound orbit whose apoapsis lies in it stops the run with the reason.
     Differentiable with respect to every field of ``imp``: reverse mode by default, forward
     mode (``jax.jvp``, ``jacfwd``) with ``adjoint=diffrax.ForwardMode()``.
     """
@@ -232,7 +248,9 @@ def approach(
     site = planet_radius * r_c / jnp.linalg.norm(r_c)
     r_i = impactor_radius(imp.params.mass, imp.params.density)
 
-    back = _solve((r_c, v_c), 0.0, -max_time, mu, _CENTRE, start_distance, rtol, adjoint)
+    back = _solve(
+        (r_c, v_c), 0.0, -max_time, mu, _CENTRE, start_distance, rtol, adjoint, apoapsis=True
+    )
     t_s = back.ts[-1]
     y_s = (back.ys[0][-1], back.ys[1][-1])
 
@@ -240,8 +258,13 @@ def approach(
     r_s, v_s = eqx.error_if(
         y_s,
         ~back.event_mask,
-        "jaxmpm: the orbit never reaches start_distance before max_time "
-        "(a bound orbit whose apoapsis is below it?)",
+        "jaxmpm: the orbit reaches neither start_distance nor an apoapsis before max_time",
+    )
+    r_s = eqx.error_if(
+        r_s,
+        ~fwd.event_mask,
+        "jaxmpm: the approach starts inside the collision zone (a bound orbit whose "
+        "apoapsis lies in it); lower zone_radius",
     )
     return Approach(
         start_time=t_s,

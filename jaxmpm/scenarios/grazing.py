@@ -10,7 +10,14 @@ from typing import Any, NamedTuple
 from ..constants import SI
 from ..errors import ConfigError
 from ..gravity import ImpactParams, impact_params
-from ..impact import PHYSICS, Discretisation, FlightConfig, GrazingConfig, Site
+from ..impact import (
+    PHYSICS,
+    Discretisation,
+    FlightConfig,
+    GrazingConfig,
+    Site,
+    check_slabs,
+)
 from ..impact._target import footprint
 from ..simulate import ReverseMode
 from .base import Parameter, Scenario, at_least, positive, register
@@ -146,6 +153,9 @@ def _build(c) -> GrazingSetup:
             dtype=c["dtype"],
             block=max(c["grid_block"], 0),
             headroom=c["grid_headroom"],
+            slabs=c["slabs"],
+            slab_headroom=c["slab_headroom"],
+            sort=c["sort_particles"],
         ),
         flight=FlightConfig(t_end=c["t_end"], j2=c["j2"], margin_capture=c["capture_margin"]),
     )
@@ -153,6 +163,7 @@ def _build(c) -> GrazingSetup:
         d = dataclasses.replace(cfg.discretisation, block=4)
         cfg = dataclasses.replace(cfg, discretisation=d)
     require_fits(cfg)
+    check_slabs(cfg)
     params = impact_params(
         math.radians(c["angle"]), c["speed"], mass, density, math.radians(c["azimuth"])
     )
@@ -186,9 +197,11 @@ GRAZING = register(
                 "speed",
                 10e3,
                 "m/s",
-                "impact speed at first contact",
-                f"> Mars's escape speed, {SI['mars_escape_speed']:.1f} (a hyperbolic approach)",
-                lambda v: v > SI["mars_escape_speed"],
+                "impact speed at first contact (above Mars's escape speed, "
+                f"{SI['mars_escape_speed']:.0f}, a hyperbolic approach; below it a bound orbit "
+                "approached from its apoapsis)",
+                "> 0",
+                lambda v: v > 0,
             ),
             Parameter(
                 "mass", 0.0, "kg", "impactor mass; 0 takes the preset's", ">= 0", lambda v: v >= 0
@@ -261,6 +274,31 @@ GRAZING = register(
                 "fills it stops with the reason)",
                 ">= 1",
                 lambda v: v >= 1,
+            ),
+            Parameter(
+                "slabs",
+                0,
+                "-",
+                "the MPM phase over this many devices, the grid cut into one slab each along "
+                "the track (0: one device)",
+                "0 or an integer from 2 to the devices of this process",
+                lambda v: v == 0 or v >= 2,
+            ),
+            Parameter(
+                "slab_headroom",
+                2.0,
+                "",
+                "slabs: a device's particle slots over the most patch particles in one slab "
+                "at the start, plus the impactor's (a run that fills them stops with the reason)",
+                ">= 1",
+                lambda v: v >= 1,
+            ),
+            Parameter(
+                "sort_particles",
+                False,
+                "-",
+                "the particles sorted by grid block at the start of every chunk of the MPM "
+                "phase, so that neighbours in memory scatter to neighbouring nodes",
             ),
             Parameter(
                 "t_end",
