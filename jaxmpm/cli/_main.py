@@ -14,6 +14,7 @@ import warnings
 
 from ..errors import ConfigError
 from ._common import EXIT_BAD_INPUT, Parser, error_line, guarded, parse_sets
+from ._fitargs import add_fit_commands
 from ._info import cmd_info
 from ._plot import cmd_plot
 
@@ -22,8 +23,9 @@ EXIT_BROKEN_PIPE = 128 + 13
 
 
 #: what ``--set`` may change on ``--resume``: a block-sparse grid's capacity, for a run that
-#: stopped on a full grid (the layout of the nodal arrays, not the numbers)
-RESUMABLE = ("grid_headroom",)
+#: stopped on a full grid (the layout of the nodal arrays, not the numbers), and the devices
+#: that the MPM phase runs over, with their particle slots (the numbers to round-off)
+RESUMABLE = ("grid_headroom", "slabs", "slab_headroom")
 
 
 def _resume_config(args, scenario) -> dict:
@@ -41,7 +43,7 @@ def _resume_config(args, scenario) -> dict:
         raise ConfigError(
             f"--set {other[0]} is invalid with --resume: the run continues with the "
             f"configuration stored in its file (only {', '.join(RESUMABLE)} may change: "
-            "the grid's room, which does not change the numbers)"
+            "the grid's room and the devices, which change the numbers by round-off at most)"
         )
     with read(args.out, name="--out") as f:
         if f.attrs.get("scenario") != scenario.name:
@@ -189,45 +191,6 @@ def cmd_run(args) -> int:
     return guarded(job, args.out, kept, hints=(full,) if scenario.kind == "grazing" else ())
 
 
-def cmd_fit(args) -> int:
-    from ._fit import cmd_fit as run_fit
-
-    return run_fit(args)
-
-
-def cmd_fit_properties(args) -> int:
-    from ._fit import cmd_fit_properties as run_fit
-
-    return run_fit(args)
-
-
-def _fit_arguments(p, run_file: str, sets: str):
-    """The arguments ``fit`` and ``fit-properties`` share (``run_file``, ``sets``: what
-    their help adds about a run file as TARGET and about --set)."""
-    p.add_argument(
-        "target",
-        help="valles, phobos-deimos, valles+phobos-deimos, or a finished "
-        "grazing-mars run file whose trench is the target (its configuration is "
-        f"then the fit's: --set changes it{run_file})",
-    )
-    p.add_argument("--out", required=True, help="output HDF5 file (written every iteration)")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help=f"grazing-mars parameter (repeatable){sets}",
-    )
-    p.add_argument(
-        "--target-scale",
-        type=float,
-        default=1.0,
-        help="scale the Valles trench by this factor (for reduced patches)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--force", action="store_true", help="replace --out if it exists")
-
-
 #: The examples each command's --help ends with.
 EXAMPLES = {
     "scenarios": (
@@ -328,66 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--out", required=True, help="directory for the PNGs")
     p.set_defaults(fn=cmd_plot)
-    p = _command(sub, "fit", "fit impact angle, speed and mass to a target (optax)")
-    _fit_arguments(
-        p,
-        "; angle, speed or mass move the start off the run's own impact",
-        "; angle, speed and mass set the start",
-    )
-    p.add_argument("--steps", type=int, default=30, help="iterations per start (30)")
-    p.add_argument(
-        "--starts",
-        type=int,
-        default=1,
-        help="number of starts: the given one and perturbations of it (1)",
-    )
-    p.add_argument(
-        "--optimizer", default="adam", choices=("adam", "lbfgs"), help="optimiser (adam)"
-    )
-    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (0.1)")
-    p.add_argument(
-        "--mode",
-        default="forward",
-        choices=("forward", "reverse"),
-        help="derivative mode: forward (jacfwd, default) or reverse",
-    )
-    p.add_argument(
-        "--free",
-        default="angle,speed,mass",
-        help="parameters fitted, comma-separated (angle,speed,mass)",
-    )
-    p.add_argument(
-        "--no-laplace", action="store_true", help="skip the Laplace covariance at the optimum"
-    )
-    p.add_argument(
-        "--slice",
-        type=int,
-        default=0,
-        metavar="N",
-        help="also evaluate an N x N loss slice about the optimum, N odd (0: "
-        "none), in speed and mass (or in the two --free parameters, or the one "
-        "and speed or mass)",
-    )
-    p.set_defaults(fn=cmd_fit)
-    p = _command(
-        sub,
-        "fit-properties",
-        "fit material constants and layer thicknesses to a target (reverse mode)",
-    )
-    _fit_arguments(p, "", ": the impact, and the layer thicknesses the fit starts from")
-    p.add_argument(
-        "--free",
-        required=True,
-        metavar="FIELD:NAME,...",
-        help="entries fitted, comma-separated, e.g. layers:ice,cohesion:soil; FIELD "
-        "is youngs_modulus, density, cohesion, friction, yield_max, tension or "
-        "layers, NAME a material (or a layer)",
-    )
-    p.add_argument("--steps", type=int, default=30, help="Adam iterations (30)")
-    p.add_argument(
-        "--lr", type=float, default=0.05, help="Adam learning rate in the log of each value (0.05)"
-    )
-    p.set_defaults(fn=cmd_fit_properties)
+    add_fit_commands(sub, _command)
     return ap
 
 
