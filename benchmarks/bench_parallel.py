@@ -18,6 +18,11 @@ particle slots over all devices (a slab decomposition gives each device room for
 the most particles that one slab holds; on forced devices, which share the cores, the
 slots' total and the boxes' nodes set the time), and the largest
 difference of the positions against the one-device run.
+
+``--grazing SPACING`` times instead the grazing impact's MPM phase at zone entry
+(``grazing-mars`` at that patch spacing, float32, the default physics and grid) over 1 and
+the given numbers of slabs (``--set slabs=N``: a compiled chunk of ``--steps`` coupled
+steps; the slabs sized by the patch, ``slab_headroom`` 2), with the same JSON lines.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ def main():
     )
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--grazing", type=float, default=None, metavar="SPACING")
     args = ap.parse_args()
     # host devices for a CPU-only machine (the flag does nothing to GPUs)
     flag = f"--xla_force_host_platform_device_count={max(args.devices)}"
@@ -54,6 +60,8 @@ def main():
 
     import jaxmpm
 
+    if args.grazing:
+        return grazing(args)
     bc = bench_mpm.load_problem(bench_mpm.DEFAULT_REF)
     n = args.n - args.n % math.lcm(*args.devices)  # a multiple of every device count
     cases = [(how, block) for how in args.decomposition for block in args.block]
@@ -101,6 +109,48 @@ def main():
                 "max_dx_vs_first_m": float(np.max(np.abs(x - ref))),
             }
             print(json.dumps(rec), flush=True)
+
+
+def grazing(args):
+    import dataclasses
+
+    import equinox as eqx
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the approach; the MPM runs in float32
+    import numpy as np
+
+    import jaxmpm
+    import jaxmpm.scenarios as S
+    from jaxmpm.simulate import ReverseMode, mpm_phase
+
+    setup = S.get("grazing-mars").build(spacing=args.grazing, dtype="float32")
+    start = eqx.filter_jit(jaxmpm.impact.initial)(setup.params, setup.cfg)
+    mode = ReverseMode(rule=jaxmpm.mpm.Autodiff())
+    ref = None
+    for k in [0] + [d for d in args.devices if d > 1]:
+        d = dataclasses.replace(setup.cfg.discretisation, slabs=k)
+        cfg = dataclasses.replace(setup.cfg, discretisation=d)
+        f = jax.jit(lambda c, cfg=cfg: mpm_phase(cfg, c, mode, steps=args.steps))
+        out, rows = jax.block_until_ready(f(start.coupled))
+        times = []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(f(start.coupled))
+            times.append(time.perf_counter() - t)
+        x = np.asarray(out.state.particles.x)
+        ref = x if ref is None else ref
+        rec = {
+            "grazing_spacing_m": args.grazing,
+            "n": int(x.shape[0]),
+            "block": cfg.discretisation.block,
+            "slabs": k,
+            "platform": jax.devices()[0].platform,
+            "ms_per_step": round(1e3 * statistics.median(times) / args.steps, 3),
+            "max_dx_vs_first_m": float(np.max(np.abs(x - ref))),
+            "free_at_end": int(np.sum(np.asarray(out.phase) == jaxmpm.impact.FREE)),
+        }
+        print(json.dumps(rec), flush=True)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """The grazing impact's coupled MPM step on the dense grid against the block-sparse one.
 
-    python benchmarks/bench_sparse.py --spacing 36e3 25e3 15e3 --block 4 8
+    python benchmarks/bench_sparse.py --spacing 36e3 25e3 15e3 --block 4 8 [--sorted]
 
 For each spacing, the ``grazing-mars`` scenario at zone entry (float32, the default
 physics), once with the dense box and once per block size: the rows of the nodal arrays,
@@ -9,7 +9,9 @@ warm-up; the grids are timed in turn within each repeat, and the speed-up is the
 with its quartiles, of the repeats' ratios), the temporary memory XLA allocates for that
 loop (its ``memory_analysis``), and the largest difference of the particle positions after
 those steps against the dense grid's (zero where the two sum the same numbers in the same
-order).  One JSON line per spacing.
+order).  ``--sorted`` also times each block-sparse grid with the particles sorted by block
+(``jaxmpm.mpm.block_order``, what ``--set sort_particles=true`` does at the start of every
+chunk; ``blockB_sorted``).  One JSON line per spacing.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import sys
 import time
 
 
-def one(spacing: float, blocks, reps: int) -> dict:
+def one(spacing: float, blocks, reps: int, sort: bool = False) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the approach; the MPM runs in float32
@@ -45,6 +47,14 @@ def one(spacing: float, blocks, reps: int) -> dict:
         mem = run.lower(start.coupled).compile().memory_analysis()
         name = "dense" if block == 0 else f"block{block}"
         runs[name] = (run, start.coupled)
+        if block and sort:
+            order = jaxmpm.mpm.block_order(model.grid, start.coupled.state.particles.x)
+            c = start.coupled
+            parts = jax.tree.map(lambda a: a[order], c.state.particles)
+            c = jaxmpm.impact.Coupled(
+                type(c.state)(parts, c.state.time, c.state.step), c.phase[order]
+            )
+            runs[f"{name}_sorted"] = (run, c)
         rec["particles"] = int(start.coupled.state.particles.x.shape[0])
         rec[f"{name}_rows"] = model.grid.num_nodes
         if mem is not None:
@@ -77,9 +87,10 @@ def main():
     ap.add_argument("--spacing", type=float, nargs="+", default=[36e3, 25e3, 15e3])
     ap.add_argument("--block", type=int, nargs="+", default=[4])
     ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--sorted", action="store_true", help="also the particles sorted by block")
     args = ap.parse_args()
     for spacing in args.spacing:
-        print(json.dumps(one(spacing, args.block, args.reps)), flush=True)
+        print(json.dumps(one(spacing, args.block, args.reps, args.sorted)), flush=True)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@
 #   OUT=/tmp/device_check bash benchmarks/device_check.sh
 #
 # On 2 CPU cores it took 396-400 s before the step profiles; its parts' limits add up to
-# 580 s.  It uses the machine's installed JAX (with CUDA), not the versions in
+# 590 s.  It uses the machine's installed JAX (with CUDA), not the versions in
 # constraints.txt, and the repository's code from the checkout (no install, no bytecode
 # written into it).  The machine needs JAX, equinox, diffrax, optax, h5py, matplotlib and
 # pytest, and astropy: if astropy is missing,
@@ -70,9 +70,10 @@ part mpm 25 python3 benchmarks/bench_mpm.py --n 100000 --repeats 3 > "$OUT/mpm.j
 # where a GPU's step spends its time, and how much of it scales with the dense box
 part step-profile 50 python3 benchmarks/bench_step_profile.py --spacing 15e3 7e3 --reps 10 \
     > "$OUT/step_profile.json"
-# the same step on the block-sparse grid against the dense box, side by side
-part sparse 50 python3 benchmarks/bench_sparse.py --spacing 15e3 7e3 --block 4 8 --reps 5 \
-    > "$OUT/sparse.json"
+# the same step on the block-sparse grid against the dense box, side by side, and with the
+# particles sorted by block (sort_particles: on a GPU the scatters' atomics depend on it)
+part sparse 60 python3 benchmarks/bench_sparse.py --spacing 15e3 7e3 --block 4 8 --reps 5 \
+    --sorted > "$OUT/sparse.json"
 # correctness on the GPU, last (the longest part; what it leaves undone costs no figure
 # above): the transfers, the fused forward rule and the adjoint against JAX's own
 # derivatives, jit against eager, vmap against a loop (with pyproject's jaxtyping/beartype
