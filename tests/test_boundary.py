@@ -1,4 +1,5 @@
-"""Boundary conditions: ``project`` semantics, ``ReflectingSphere`` and ``BoxWalls``."""
+"""Boundary conditions: ``project`` semantics, ``ReflectingSphere``, ``BoxWalls`` and
+``SphericalSides``."""
 
 import itertools
 
@@ -11,7 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import jaxmpm
-from jaxmpm.mpm import BoxWalls, ReflectingSphere
+from jaxmpm.mpm import BoxWalls, ReflectingSphere, SphericalSides
 from jaxmpm.mpm._boundary import project
 
 EPS = np.finfo(np.float64).eps
@@ -242,3 +243,53 @@ def test_box_walls_validation():
         BoxWalls((("sticky", "none"), ("none", "none"))).apply_grid(
             grid, grid.node_positions(jnp.float64).reshape(-1, 3), jnp.zeros((grid.num_nodes, 3))
         )
+
+
+def _angles(r):
+    """The track and cross angles of points ``r`` about the centre (the patch's frame)."""
+    return np.arctan2(r[:, 0], r[:, 2]), np.arctan2(r[:, 1], np.hypot(r[:, 0], r[:, 2]))
+
+
+def test_spherical_sides_hold_the_normal_of_the_side_beyond_it_and_nothing_inside():
+    """Nodes below ``top`` beyond a side lose the component along that side's normal (the
+    gradient of its angle, here by central differences of the angles, independent of the
+    closed forms) and keep the rest; nodes inside the patch or above ``top`` keep all."""
+    R = 3.0e6
+    centre = np.array([0.0, 0.0, -R])
+    sides = SphericalSides(centre, R + 5e4, (-0.3, 0.5), (-0.1, 0.1))
+    rng = np.random.default_rng(4)
+    # points on shells below and above top, spread over angles inside and beyond the sides
+    phi, lam = rng.uniform(-0.6, 0.8, 400), rng.uniform(-0.25, 0.25, 400)
+    r = rng.uniform(R - 2e5, R + 2e5, 400)
+    u = np.stack([np.sin(phi) * np.cos(lam), np.sin(lam), np.cos(phi) * np.cos(lam)], -1)
+    nodes = centre + r[:, None] * u
+    v = rng.normal(size=(400, 3))
+    out = np.asarray(sides.apply_grid(None, jnp.asarray(nodes), jnp.asarray(v)))
+    h = 1.0
+    grads = []
+    for f in (0, 1):  # d(angle)/dx by central differences, normalised
+        g = np.stack(
+            [
+                (_angles(nodes + h * e - centre)[f] - _angles(nodes - h * e - centre)[f]) / (2 * h)
+                for e in np.eye(3)
+            ],
+            -1,
+        )
+        grads.append(g / np.linalg.norm(g, axis=-1, keepdims=True))
+    below = r < R + 5e4
+    beyond = (below & ((phi < -0.3) | (phi > 0.5)), below & ((lam < -0.1) | (lam > 0.1)))
+    expect = v.copy()
+    for n, b in zip(grads, beyond):
+        expect[b] -= n[b] * np.sum(expect[b] * n[b], -1, keepdims=True)
+    np.testing.assert_allclose(out, expect, atol=1e-7)  # the differences' error, ~h^2 / R^2
+    untouched = ~(beyond[0] | beyond[1])
+    assert untouched.sum() > 50 and beyond[0].sum() > 50 and beyond[1].sum() > 50
+    assert (beyond[0] & beyond[1]).sum() > 3  # corners: both normals held
+    np.testing.assert_array_equal(out[untouched], v[untouched])
+    for n, b in zip(grads, beyond):
+        assert np.abs(np.sum(out[b] * n[b], -1)).max() < 1e-7
+
+
+def test_spherical_sides_refuse_empty_angle_ranges():
+    with pytest.raises(jaxmpm.ConfigError, match="side angles"):
+        SphericalSides([0.0, 0.0, -1.0], 1.0, (0.2, 0.1), (-0.1, 0.1))

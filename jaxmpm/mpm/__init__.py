@@ -7,9 +7,12 @@ forces and diagnostics.
 """
 
 from . import constitutive as constitutive
+from ._balance import balance_at as balance_at
+from ._balance import rest_balance as rest_balance
 from ._boundary import AbstractBoundary as AbstractBoundary
 from ._boundary import BoxWalls as BoxWalls
 from ._boundary import ReflectingSphere as ReflectingSphere
+from ._boundary import SphericalSides as SphericalSides
 from ._diagnostics import diagnostics as diagnostics
 from ._diagnostics import internal_energy as internal_energy
 from ._diagnostics import kinetic_energy as kinetic_energy

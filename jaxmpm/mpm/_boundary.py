@@ -164,3 +164,51 @@ class ReflectingSphere(AbstractBoundary):
 
     def apply_particles(self, x, v):
         return self._constrain(x, v)
+
+
+class SphericalSides(AbstractBoundary):
+    """Rollers on the four sides of a patch of a sphere's outer shell: the side surfaces of
+    constant track angle ``phi = atan2(r_x, r_z)`` and cross angle
+    ``lam = atan2(r_y, hypot(r_x, r_z))`` about ``centre`` (``r = x - centre``, the patch
+    about the ``+z`` pole).  Nodes closer to the centre than ``top`` whose ``phi`` or ``lam``
+    lies beyond the patch's range lose the velocity component normal to that side (``slip``
+    semantics); the patch's edges are held as if the shell went on beyond them.
+
+    Attributes:
+        centre: sphere centre [m] in grid coordinates.
+        top: radius [m] below which the sides hold.
+        phi, lam: the patch's ``(low, high)`` angles [rad].
+    """
+
+    centre: Float[Array, " dim"]
+    top: Float[Array, ""]
+    phi: Float[Array, " 2"]
+    lam: Float[Array, " 2"]
+
+    def __init__(self, centre, top, phi, lam, dtype=None):
+        require(phi[0] < phi[1] and lam[0] < lam[1], "side angles", (phi, lam), "low < high")
+        self.centre = jnp.asarray(centre, dtype)
+        self.top = jnp.asarray(top, dtype)
+        self.phi = jnp.asarray(phi, dtype)
+        self.lam = jnp.asarray(lam, dtype)
+
+    def apply_grid(self, grid, nodes, p):
+        r = nodes.astype(p.dtype) - jnp.broadcast_to(self.centre.astype(p.dtype), nodes.shape)
+        rho = jnp.hypot(r[:, 0], r[:, 2])
+        phi, lam = jnp.arctan2(r[:, 0], r[:, 2]), jnp.arctan2(r[:, 1], rho)
+        below = jnp.sum(r * r, -1) < self.top.astype(p.dtype) ** 2
+        zero = jnp.zeros_like(phi)
+        sides = (
+            (phi, self.phi, jnp.stack([jnp.cos(phi), zero, -jnp.sin(phi)], -1)),
+            (
+                lam,
+                self.lam,
+                jnp.stack(
+                    [-jnp.sin(lam) * jnp.sin(phi), jnp.cos(lam), -jnp.sin(lam) * jnp.cos(phi)], -1
+                ),
+            ),
+        )
+        for angle, (lo, hi), n in sides:
+            beyond = below & ((angle < lo.astype(p.dtype)) | (angle > hi.astype(p.dtype)))
+            p = jnp.where(beyond[:, None], project("slip", p, n), p)
+        return p
