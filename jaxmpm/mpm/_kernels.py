@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._balance import balance_at
 from ._boundary import apply_walls
 from ._reference import deepest, filled, isotropic, node_volumes
 from .constitutive import voigt_to_tensor
@@ -164,11 +165,14 @@ def constrain_particles(model, x, v):
 
 def grid_update(model, nodes, m, mom, f, ref=None):
     """Nodal acceleration and updated velocity from nodal mass, momentum and force:
-    ``f += m b(x_i)`` (and, with a hydrostatic reference, the reference's residual at the
+    ``f += m b(x_i)`` (plus ``m a_i`` of the model's balance field, if any; and, with a
+    hydrostatic reference, the reference's residual at the
     nodes that material fills, from the scatter of :func:`reference_share`),
     ``p^{n+1} = p + dt f`` under the boundary conditions, ``v^{n+1} = p^{n+1} / m``,
     ``a = (v^{n+1} - p / m) / dt``."""
     f = f + m[:, None] * model.body_force.acceleration(nodes)
+    if model.balance is not None:  # a resting state's discrete balance (see _balance)
+        f = f + m[:, None] * balance_at(model.grid, model.balance, nodes)
     if ref is not None:
         phi = ref[:, 0] / jnp.asarray(node_volumes(model.grid), ref.dtype)
         full = filled(deepest(phi, model.grid.shape))

@@ -8,7 +8,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array
+from jaxtyping import Array, Float
 
 from ..errors import ConfigError, require
 from ._blocks import count_blocks
@@ -52,6 +52,10 @@ class MPM(eqx.Module):
     #: :class:`~jaxmpm.mpm.RadialReference`) whose balance with the body force the force
     #: assembly takes exactly (:mod:`jaxmpm.mpm._reference`); None for the plain assembly
     reference: AbstractReference | None = None
+    #: the nodal acceleration that holds a resting state in the discrete balance
+    #: (:func:`~jaxmpm.mpm.rest_balance`, on the dense box's nodes), added to the body
+    #: force at every node (:mod:`jaxmpm.mpm._balance`); None for none
+    balance: Float[Array, "nodes dim"] | None = None
 
     def __check_init__(self):
         require(self.scheme in SCHEMES, "scheme", self.scheme, f"one of {SCHEMES}")
@@ -82,6 +86,14 @@ class MPM(eqx.Module):
             "None on a block-sparse grid (the well-balanced assembly reads the dense box's "
             "columns; use grid.dense())",
         )
+        if self.balance is not None:
+            nodes = int(np.prod(self.grid.shape))
+            require(
+                tuple(self.balance.shape) == (nodes, self.grid.dim),
+                "balance",
+                f"shape {tuple(self.balance.shape)}",
+                f"({nodes}, {self.grid.dim}): one acceleration per node of the dense box",
+            )
         require(self.dt > 0 and np.isfinite(self.dt), "dt", self.dt, "a finite number > 0 [s]")
         require(self.mass_cutoff >= 0, "mass_cutoff", self.mass_cutoff, ">= 0 [kg]")
 
