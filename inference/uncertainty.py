@@ -11,7 +11,7 @@ of magnitude - from the SVD of the Jacobian with its columns scaled to unit norm
 a direction the residuals do not determine shows as an infinite variance (with a warning)
 instead of an error or a spurious zero.  Correlations near +-1 flag degeneracies: a
 trench's size is set mostly by the impact energy and angle (on the reduced configuration of
-the tests the angle trades against the mass: correlation -0.96 measured).
+the tests, with the patch at rest, angle and mass correlate by -0.21).
 """
 
 from __future__ import annotations

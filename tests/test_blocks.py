@@ -212,7 +212,7 @@ def test_particles_sorted_by_block_run_as_unsorted_and_come_back_in_order():
         start.coupled
     )
     np.testing.assert_array_equal(np.asarray(a.phase), np.asarray(b.phase))
-    assert np.sum(np.asarray(a.phase) != jaxmpm.impact.ON_GRID) > 10
+    assert np.sum(np.asarray(a.phase) != jaxmpm.impact.ON_GRID) > 5  # some left the grid
     scale = float(jnp.max(jnp.abs(a.state.particles.x)))
     assert float(jnp.max(jnp.abs(a.state.particles.x - b.state.particles.x))) < 1e-12 * scale
     for k in ha:

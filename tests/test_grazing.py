@@ -80,9 +80,9 @@ def test_patch_layers_and_impactor():
 
 
 def test_handoffs_conserve_mass_and_momentum():
-    """Without gravity and the sphere, total momentum is conserved to round-off while
-    particles leave the grid for free flight."""
-    cfg = CFG.replace(height=150e3, zone_radius=40e3, mpm_duration=100.0)
+    """Without gravity, the sphere and the balance field (external forces all), total
+    momentum is conserved to round-off while particles leave the grid for free flight."""
+    cfg = CFG.replace(height=150e3, zone_radius=40e3, mpm_duration=100.0, rest="plain")
     start = jaxmpm.impact.initial(cfg.nominal(), cfg)
     model = jaxmpm.impact.model_for(cfg)
     model = eqx.tree_at(

@@ -92,3 +92,53 @@ def test_hydrodynamic_forward_and_reverse_gradients_agree():
     gr = jax.jit(jax.grad(loss(jaxmpm.ReverseMode("sqrt"))))(x)
     assert np.all(np.isfinite(np.asarray(gf))) and np.any(np.asarray(gf) != 0)
     np.testing.assert_allclose(np.asarray(gr), np.asarray(gf), rtol=1e-6)
+
+
+def _alone(cfg):
+    """The patch's particles at the start and at the end of the control run of ``cfg``."""
+    final, n = jax.jit(lambda: jaxmpm.outcome.control_final(cfg))()
+    return jaxmpm.impact.patch(cfg).x, np.asarray(final.state.particles.x[:n])
+
+
+@pytest.mark.parametrize("spacing, dtype", [(30e3, "float64"), (20e3, "float32")])
+def test_the_patch_alone_stays_at_rest_within_a_hundredth_of_its_top_layer(spacing, dtype):
+    """The control run for 200 s (hundreds of steps): with the patch held in the grid's
+    balance (``rest = balanced``, the default) no particle moves by 1 % of the top layer's
+    thickness (100 m; measured: round-off, below a metre in float32), at two spacings and
+    both precisions; with the grid's force as it is (``plain``) the same patch sinks by
+    kilometres, so the check can fail."""
+    cfg = CFG.replace(spacing=spacing, dtype=dtype, mpm_duration=200.0)
+    x0, x1 = _alone(cfg)
+    moved = np.linalg.norm(x1 - x0, axis=-1).max()
+    assert moved < 0.01 * cfg.layer_thicknesses[0], moved
+    if spacing == 30e3:
+        x0, x1 = _alone(cfg.replace(rest="plain"))
+        assert np.linalg.norm(x1 - x0, axis=-1).max() > 1e3
+
+
+def test_roller_sides_keep_the_patch_alone_inside_its_sides_where_free_sides_spread():
+    """The patch alone (the control run) for 200 s, with the grid's force as it is (``rest
+    = plain``, where the sides matter): under its own lithostatic stress a free edge pushes
+    out, and particles cross the sides by several km (8-11 km, measured); with the roller
+    sides (the default) no particle reaches them (the edge columns start half a particle
+    spacing, 15 km, inside), and the patch sinks less (median 5.3 against 13 km)."""
+    R = jaxmpm.constants.SI["mars_radius"]
+    beyond, sank = {}, {}
+    for sides in ("roller", "free"):
+        cfg = CFG.replace(sides=sides, mpm_duration=200.0, rest="plain")
+        p = jaxmpm.impact.patch(cfg)
+        final, n = jax.jit(lambda cfg=cfg: jaxmpm.outcome.control_final(cfg))()
+        rc = np.asarray(final.state.particles.x[:n]) + [0.0, 0.0, R]
+        phi = np.arctan2(rc[:, 0], rc[:, 2]) * R
+        lam = np.arctan2(rc[:, 1], np.hypot(rc[:, 0], rc[:, 2])) * R
+        beyond[sides] = max(
+            np.max(phi - p.s_edges[-1]),
+            np.max(p.s_edges[0] - phi),
+            np.max(lam - p.w_edges[-1]),
+            np.max(p.w_edges[0] - lam),
+        )
+        r0 = np.linalg.norm(p.x + [0.0, 0.0, R], axis=-1)
+        sank[sides] = np.median(r0 - np.linalg.norm(rc, axis=-1))
+    assert beyond["free"] > 5e3, beyond
+    assert beyond["roller"] < 0.0, beyond
+    assert sank["roller"] < 0.6 * sank["free"], sank

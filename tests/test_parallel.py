@@ -311,11 +311,13 @@ print(json.dumps(out))
 @pytest.mark.slow
 def test_the_grazing_impact_over_slabs_resumed_on_fewer_equals_the_one_device_run(tmp_path):
     """The grazing impact of the reduced configuration (150 s of MPM, so that particles
-    leave the grid into free flight, land, and change slab) through the command line over
+    leave the grid into free flight and change slab) through the command line over
     4 slabs, interrupted after its first chunk and resumed over 2 (``--set slabs=2``):
     every number of its budget and outcome is the one-device run's to round-off (asserted
-    1e-10 relative; measured 0 .. 1.3e-14 over 28 datasets, with 34 particles in free flight,
-    7 landed and 206 that changed slab), and every particle's class and fate the same.
+    1e-10 relative; measured 0 .. 1.3e-14 over 28 datasets, with 35 particles in free flight
+    and more than 10 that changed slab), and every particle's class and fate the same.  (No
+    particle lands within these 150 s now that the patch stands: the ones that did were the
+    sinking patch's edges spilling off the grid.)
     (The derivatives over slabs are checked on the MPM step above; through this phase, the
     forward-mode derivative of the final mean altitude was measured to 1.6e-14 of the
     one-device one, too costly for the suite.)"""
@@ -334,7 +336,7 @@ def test_the_grazing_impact_over_slabs_resumed_on_fewer_equals_the_one_device_ru
     assert r["interrupted"] == 130 and r["resumed"] == 0 and r["slabs"] == 2, r
     assert r["same_classes"], r
     assert len(r["outcome"]) > 10 and max(r["outcome"].values()) < 1e-10, r["outcome"]
-    assert r["free"] > 10 and r["landed"] > 0 and r["crossed"] > 10, r
+    assert r["free"] > 10 and r["crossed"] > 10, r
 
 
 CHILD_PROCESSES = r"""

@@ -98,6 +98,9 @@ class FlightConfig:
         require(self.margin_capture >= 0, "margin_capture", self.margin_capture, ">= 0 [m]")
 
 
+SIDES = ("roller", "free")
+RESTS = ("balanced", "plain")
+
 _GROUPS = {"site": Site, "discretisation": Discretisation, "flight": FlightConfig}
 
 
@@ -121,6 +124,13 @@ class GrazingConfig:
     #: (jaxmpm.mpm.ArtificialViscosity; LS-DYNA's defaults)
     viscosity_quadratic: float = 1.5
     viscosity_linear: float = 0.06
+    #: the patch's four sides: "roller" (held along their normals below the surface, as if
+    #: the shell went on) or "free" (a free edge that the patch's own stress pushes out)
+    sides: str = "roller"
+    #: the patch at rest: "balanced" (its discrete imbalance at rest cancelled by a fixed
+    #: nodal field, jaxmpm.mpm.rest_balance, so that the patch alone stays put) or "plain"
+    #: (the grid's force as it is: the patch alone settles and creeps)
+    rest: str = "balanced"
     trench_threshold: float = 0.0  # depth counted as trench [m]; 0: half the top layer's
     # particle-row spacing (from cfg.layers, also when properties= moves the layers)
     # nominal parameters: they size the grid and the time step (params may vary around them)
@@ -181,6 +191,8 @@ class GrazingConfig:
             f"> mpm_duration ({self.discretisation.mpm_duration} s)",
         )
         require(self.physics in PHYSICS, "physics", self.physics, f"one of {PHYSICS}")
+        require(self.sides in SIDES, "sides", self.sides, f"one of {SIDES}")
+        require(self.rest in RESTS, "rest", self.rest, f"one of {RESTS}")
 
     def replace(self, **changes) -> GrazingConfig:
         """A copy with fields replaced by name, in whichever group holds them

@@ -32,8 +32,10 @@ from ..mpm import (
     Particles,
     PointMassGravity,
     ReflectingSphere,
+    SphericalSides,
     State,
     kdk,
+    rest_balance,
     stencil,
     step,
 )
@@ -78,11 +80,23 @@ def model_for(cfg, rule: AbstractRule = Autodiff(), props: Properties | None = N
                 - jnp.sum(props.layers - jnp.asarray(cfg.layer_thicknesses, props.layers.dtype))
             )
     grid = grid_for(cfg)
-    return MPM(
+    boundaries = (ReflectingSphere(centre, bottom, dtype),)
+    if cfg.sides == "roller":
+        p = patch(cfg)
+        boundaries += (
+            SphericalSides(
+                centre,
+                R,
+                (p.s_edges[0] / R, p.s_edges[-1] / R),
+                (p.w_edges[0] / R, p.w_edges[-1] / R),
+                dtype,
+            ),
+        )
+    model = MPM(
         grid=grid,
         materials=mats,
         body_force=PointMassGravity(centre, SI["mars_gm"], dtype),
-        boundaries=(ReflectingSphere(centre, bottom, dtype),),
+        boundaries=boundaries,
         dt=time_step(cfg),
         mass_cutoff=1e-9
         * float(np.min(patch(cfg).volume) * min(MATERIALS[n][2] for n in mats.names)),
@@ -90,17 +104,66 @@ def model_for(cfg, rule: AbstractRule = Autodiff(), props: Properties | None = N
         checks=True,
         rule=rule,
     )
+    if cfg.rest == "plain":
+        return model
+    # the patch at rest held in the grid's balance (jaxmpm.mpm.rest_balance): a constant
+    # of the configuration, or traced with the properties (whose checks must not run
+    # under compile-time evaluation)
+    if props is None:
+        with jax.ensure_compile_time_eval():
+            balance = rest_balance(model, patch_at_rest(cfg))
+    else:
+        balance = rest_balance(model, patch_at_rest(cfg, props))
+    return eqx.tree_at(lambda m: m.balance, model, balance, is_leaf=lambda a: a is None)
+
+
+def _materials(cfg, props, dtype):
+    tables = () if props is None else (props.elastic, props.strength)
+    return constitutive_for(cfg, dtype, *jax.tree.map(lambda a: a.astype(dtype), tables))
 
 
 def _at_rest(cfg, props, mass, volume, stress, material):
     """Volumes at which the equation of state balances the initial stress (the patch's
     lithostatic pressure; zero for the impactor), so that nothing moves before contact."""
     dtype = volume.dtype
-    tables = () if props is None else (props.elastic, props.strength)
-    mats = constitutive_for(cfg, dtype, *jax.tree.map(lambda a: a.astype(dtype), tables))
+    mats = _materials(cfg, props, dtype)
     pressure = -jnp.mean(stress[:, :3], axis=-1)
     rho = mats.density_at(jnp.asarray(material), pressure, jnp.zeros_like(pressure))
     return (mass / rho).astype(dtype)
+
+
+def patch_at_rest(cfg, props: Properties | None = None) -> Particles:
+    """The patch's particles at rest in the run's dtype: lithostatic stress and, for the
+    hydrodynamic model, the volumes at which the equation of state holds it; with
+    ``props``, those of its materials and layers (differentiable in them).  Isotropic for
+    the models with strength (:func:`jaxmpm.impact._target.isotropic`), so that the first
+    step's return map has nothing to cap."""
+    dtype = jnp.dtype(cfg.discretisation.dtype)
+    p = patch(cfg)
+    if props is None:
+        rho_layers = np.array([MATERIALS[n][2] for n in material_names(cfg)])
+        xp, vp, mp = (
+            jnp.asarray(p.x),
+            jnp.asarray(p.volume),
+            jnp.asarray(p.volume * rho_layers[p.material]),
+        )
+        sp = geostatic(cfg, p.x, p.material, jnp.float64)
+    else:
+        xp, vp, mp, sp = patch_state(cfg, props)
+    xp, vp, mp, sp = (a.astype(dtype) for a in (xp, vp, mp, sp))
+    if cfg.physics == "hydrodynamic":
+        vp = _at_rest(cfg, props, mp, vp, sp, p.material)
+    zero = jnp.zeros(xp.shape[:1], dtype)
+    return Particles(
+        x=xp,
+        v=jnp.zeros_like(xp),
+        mass=mp,
+        volume=vp,
+        stress=sp,
+        material=jnp.asarray(p.material),
+        energy=zero,
+        damage=zero,
+    )
 
 
 class Start(NamedTuple):
@@ -153,30 +216,23 @@ def initial(params: ImpactParams, cfg, adjoint=None, props: Properties | None = 
     rho = rho_all[mat_i]
     vol_i = jnp.full(n_i, 4 / 3 * jnp.pi * r_i**3 / n_i)
     m_i = params.mass * rho / jnp.sum(rho)
-    if props is None:
-        rho_layers = np.array([MATERIALS[n][2] for n in material_names(cfg)])
-        xp, vp, mp = (
-            jnp.asarray(p.x),
-            jnp.asarray(p.volume),
-            jnp.asarray(p.volume * rho_layers[p.material]),
-        )
-        sp = geostatic(cfg, p.x, p.material, jnp.float64)
-    else:
-        xp, vp, mp, sp = patch_state(cfg, props)
-    x = jnp.concatenate([xp.astype(dtype), xi.astype(dtype)])
-    v = jnp.concatenate([jnp.zeros_like(jnp.asarray(p.x)), jnp.broadcast_to(v_site, (n_i, 3))])
-    mass = jnp.concatenate([mp.astype(dtype), m_i.astype(dtype)])
-    volume = jnp.concatenate([vp.astype(dtype), vol_i.astype(dtype)])
-    stress = jnp.concatenate([sp.astype(dtype), jnp.zeros((n_i, 6), dtype)])
+    rest = patch_at_rest(cfg, props)
+    vol_i = vol_i.astype(dtype)
     if cfg.physics == "hydrodynamic":
-        volume = _at_rest(cfg, props, mass, volume, stress, jnp.concatenate([p.material, mat_i]))
+        zero = jnp.zeros((n_i, 6), dtype)
+        vol_i = _at_rest(cfg, props, m_i.astype(dtype), vol_i, zero, mat_i)
+    x = jnp.concatenate([rest.x, xi.astype(dtype)])
+    v = jnp.concatenate([rest.v, jnp.broadcast_to(v_site, (n_i, 3)).astype(dtype)])
+    mass = jnp.concatenate([rest.mass, m_i.astype(dtype)])
+    volume = jnp.concatenate([rest.volume, vol_i])
+    stress = jnp.concatenate([rest.stress, jnp.zeros((n_i, 6), dtype)])
     parts = Particles(
         x=x,
         v=v.astype(dtype),
         mass=mass.astype(dtype),
         volume=volume.astype(dtype),
         stress=stress.astype(dtype),
-        material=jnp.concatenate([jnp.asarray(p.material), jnp.asarray(mat_i)]),
+        material=jnp.concatenate([rest.material, jnp.asarray(mat_i)]),
         energy=jnp.zeros(x.shape[:1], dtype),
         damage=jnp.zeros(x.shape[:1], dtype),
     )

@@ -15,7 +15,7 @@ from ..mpm import MAX_COURANT, DruckerPrager, LinearElastic
 from ..mpm.constitutive import ELASTIC_RANGES, STRENGTH_RANGES
 from ._frames import radial
 from ._library import material_names, materials, strength_for
-from ._target import grid_for, lithostatic, patch, row_depths
+from ._target import grid_for, isotropic, lithostatic, patch, row_depths
 from ._timestep import time_step
 
 
@@ -206,7 +206,9 @@ def patch_state(cfg, props: Properties):
         c(n),
         rho[layer_ids],
         [t[i] for i in range(len(cfg.layers))],
-        el.poissons_ratio.astype(dtype)[p.material],
+        jnp.full(p.material.shape, 0.5, dtype)  # isotropic: see _target.isotropic
+        if isotropic(cfg)
+        else el.poissons_ratio.astype(dtype)[p.material],
         jnp,
     )
     return x, volume, mass, stress

@@ -163,10 +163,22 @@ def lithostatic(depth, n, rho, thickness, nu, xp=np):
     )
 
 
+def isotropic(cfg) -> bool:
+    """Whether the patch starts in isotropic lithostatic stress (horizontal = vertical): for
+    the models with strength, whose materials hold no deviator for long (Heim's rule; so do
+    impact codes such as iSALE, whose targets start in lithostatic pressure), and whose
+    weakest layers could not hold the elastic ``nu / (1 - nu)``; the elastic model keeps
+    that ratio."""
+    return cfg.physics != "elastic"
+
+
 def geostatic(cfg, x, material, dtype):
-    """Lithostatic initial stress of the table's materials (see :func:`lithostatic`)."""
+    """Lithostatic initial stress of the table's materials (see :func:`lithostatic`;
+    isotropic where :func:`isotropic` says so: ``nu = 1/2`` gives a ratio of 1)."""
     names = material_names(cfg)
     depth, n = radial(x)
     rho = [MATERIALS[name][2] for name, _ in cfg.layers]
     nu = np.array([MATERIALS[m][1] for m in names])[material]
+    if isotropic(cfg):
+        nu = np.full_like(nu, 0.5)
     return jnp.asarray(lithostatic(depth, n, rho, cfg.layer_thicknesses, nu), dtype)

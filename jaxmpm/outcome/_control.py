@@ -1,8 +1,10 @@
 """The control run: the patch alone, with no impactor, over the same grid and steps.
 
-A slab a cell or two thick settles elastically under its own weight by a fraction of a cell
-at coarse resolution; measuring the trench against the control removes that numerical
-settling from the excavation depth.  The control run is an explicit step of the pipeline:
+With the patch held in the grid's balance (``rest = "balanced"``, the default:
+:func:`jaxmpm.mpm.rest_balance`) the patch alone stays where it started, to round-off;
+with ``rest = "plain"`` it settles and creeps by kilometres at coarse resolution, and
+measuring the trench against the control removes that numerical settling from the
+excavation depth.  The control run is an explicit step of the pipeline:
 :func:`control_run` computes it (eagerly, cached by the configuration less its flight
 group, on which it does not depend) and ``simulate`` takes its result.
 """

@@ -12,6 +12,8 @@ from ..errors import ConfigError
 from ..gravity import ImpactParams, impact_params
 from ..impact import (
     PHYSICS,
+    RESTS,
+    SIDES,
     Discretisation,
     FlightConfig,
     GrazingConfig,
@@ -134,6 +136,8 @@ def _build(c) -> GrazingSetup:
         impactor_particles=c["impactor_particles"],
         cores=CORES[c["cores"]],
         physics=c["physics"],
+        sides=c["sides"],
+        rest=c["rest"],
         viscosity_quadratic=c["viscosity_quadratic"],
         viscosity_linear=c["viscosity_linear"],
         nominal_angle=math.radians(c["angle"]),
@@ -325,6 +329,23 @@ GRAZING = register(
                 "artificial viscosity), elastic-plastic (Drucker-Prager strength) or elastic "
                 "(linear elasticity only, as the paper)",
                 choices=PHYSICS,
+            ),
+            Parameter(
+                "sides",
+                "roller",
+                "-",
+                "the patch's four sides: roller (held along their normals below the surface, "
+                "as if the shell went on) or free (free edges)",
+                choices=SIDES,
+            ),
+            Parameter(
+                "rest",
+                "balanced",
+                "-",
+                "the patch at rest: balanced (the grid's imbalance of the resting patch "
+                "cancelled by a fixed nodal field, so that the patch alone stays put) or plain "
+                "(the grid's force as it is: the patch alone settles and creeps)",
+                choices=RESTS,
             ),
             Parameter(
                 "viscosity_quadratic",
