@@ -62,6 +62,10 @@ def _info(args, f) -> int:
             "ensemble": _fit.info_ensemble,
             "fit-properties": _fit.info_properties,
         }[f.attrs["kind"]](args.file, f)
+    if f.attrs.get("kind") == "convergence":
+        from ._converge import info
+
+        return info(args.file, f)
     if f.attrs.get("kind", "mpm") == "orbits":
         return _info_orbits(args.file, f)
     if f.attrs.get("kind", "mpm") == "grazing":
@@ -226,6 +230,11 @@ def _info_grazing(path, f) -> int:
         f"{float(t['max_depth'][()]) / 1e3:.2f} km, volume {float(t['volume'][()]):.4g} m^3, "
         f"ice exposed over {float(t['ice_exposed_area'][()]) / 1e6:.4g} km^2"
     )
+    if "smooth_depth" in t:  # the map the losses fit
+        print(
+            f"smooth map:  max depth {float(np.max(t['smooth_depth'][:])) / 1e3:.2f} km, "
+            f"volume {float(t['soft_volume'][()]):.4g} m^3 (the observable the fits use)"
+        )
     if len(dug):
         seg = w[dug[0] : dug[-1] + 1]
         k = max(1, len(seg) // 3)  # about a third at each end; the rest is the middle

@@ -148,6 +148,12 @@ def cmd_scenarios(args) -> int:
     return 0
 
 
+def cmd_converge(args) -> int:
+    from ._converge import cmd_converge as run
+
+    return run(args)
+
+
 def cmd_run(args) -> int:
     from .. import scenarios
     from ..io import check_writable
@@ -206,6 +212,11 @@ EXAMPLES = {
         "  jaxmpm run grazing-mars --from run.h5 --set angle=20 --out run20.h5"
     ),
     "info": "  jaxmpm info run.h5",
+    "converge": (
+        "  jaxmpm converge grazing-mars --spacings 36e3 25e3 18e3 --out study.h5\n"
+        "  jaxmpm converge grazing-mars --courants 0.6 0.3 0.15 --out dt.h5\n"
+        "  jaxmpm converge grazing-mars --spacings 36e3 25e3 18e3 --out study.h5 --resume"
+    ),
     "plot": "  jaxmpm plot run.h5 --out figures/",
     "fit": (
         "  jaxmpm fit valles --out fit.h5 --steps 20\n"
@@ -291,6 +302,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--out", required=True, help="directory for the PNGs")
     p.set_defaults(fn=cmd_plot)
+    p = _command(
+        sub,
+        "converge",
+        "run a grazing scenario at three resolutions and report each outcome metric's convergence",
+    )
+    p.add_argument("scenario", help="the grazing scenario (grazing-mars)")
+    p.add_argument(
+        "--spacings", type=float, nargs="+", metavar="M", help="three particle spacings [m]"
+    )
+    p.add_argument("--courants", type=float, nargs="+", metavar="C", help="three Courant numbers")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="the study's HDF5 file; each resolution's run file is written beside it "
+        "(OUT less .h5, then .spacing-VALUE.h5)",
+    )
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="scenario parameter"
+    )
+    p.add_argument("--plot", default=None, help="the figure (PNG; OUT less .h5, then .png)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the complete run files and continue the interrupted one",
+    )
+    p.add_argument("--force", action="store_true", help="replace OUT and the run files")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(fn=cmd_converge)
     add_fit_commands(sub, _command)
     return ap
 

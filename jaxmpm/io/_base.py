@@ -23,6 +23,7 @@ SCHEMA_VERSIONS = {
     "fit": 1,
     "fit-properties": 1,
     "ensemble": 1,
+    "convergence": 1,
 }
 
 

@@ -8,6 +8,7 @@ functions draw arrays (what :func:`jaxmpm.simulate` returns, or a file's dataset
 """
 
 from ._canvas import subplots as subplots
+from ._converge import convergence_figure as convergence_figure
 from ._fit import fit_trench_figure as fit_trench_figure
 from ._fit import plot_trench_fit as plot_trench_fit
 from ._grazing import ejecta_budget_figure as ejecta_budget_figure

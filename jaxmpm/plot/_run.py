@@ -9,6 +9,7 @@ import h5py
 
 from ..io import read
 from ._canvas import FigureBase
+from ._converge import convergence_figure
 from ._grazing import ejecta_budget_figure, grazing_configuration_figure, trench_figure
 from ._mpm import energy_figure, momentum_figure, snapshot_figure
 from ._orbits import elements_figure, grazing_orbits_figure, orbits_figure
@@ -17,6 +18,8 @@ from ._orbits import elements_figure, grazing_orbits_figure, orbits_figure
 def _figures(f: h5py.Group) -> list[tuple[str, Callable[[h5py.Group], FigureBase], int]]:
     """``(file name, figure function of f, dpi)`` of the figures a run file has."""
     kind = f.attrs.get("kind", "mpm")
+    if kind == "convergence":
+        return [("convergence.png", convergence_figure, 110)]
     if kind == "grazing":
         figs = [("configuration.png", grazing_configuration_figure, 110)]
         if "outcome" in f:
@@ -42,7 +45,8 @@ def plot_run(path, out_dir) -> list[str]:
     """Write the standard figures of a run file into ``out_dir`` (created if missing).
 
     Args:
-        path: the run file (``mpm``, ``orbits`` or ``grazing`` kind).
+        path: the run file (``mpm``, ``orbits`` or ``grazing`` kind) or a convergence
+            study's file.
         out_dir: the directory the PNGs are written into.
 
     Returns:
