@@ -330,3 +330,10 @@ def run_once(tmp_path_factory, scenario: str, sets, name: str = "run.h5"):
     path = tmp_path_factory.mktemp(scenario) / name
     assert main(["run", scenario, "--out", str(path), *sets]) == 0
     return path
+
+
+def one_line(capsys):
+    """The one line a refused command printed on stderr (asserted: one, no traceback)."""
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err.strip()

@@ -4,7 +4,7 @@ file's metrics and summary, info, plot, resume, and its refusals."""
 import h5py
 import numpy as np
 import pytest
-from helpers import SMALL_SETS
+from helpers import SMALL_SETS, one_line
 
 from jaxmpm.cli import main
 from jaxmpm.convergence import study
@@ -19,12 +19,6 @@ SETS = [
     "t_end=600",
 ]
 ARGS = [a for s in SETS for a in ("--set", s)] + ["--quiet"]
-
-
-def one_line(capsys):
-    err = capsys.readouterr().err
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err.strip()
 
 
 @pytest.mark.parametrize(

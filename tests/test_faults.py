@@ -14,18 +14,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import one_line
 
 from jaxmpm.cli import main
 from jaxmpm.errors import ConfigError, reason
 
 QUICK = ["--quiet", "--set", "cells=8", "--set", "t_end=0.05"]
 ENV = dict(os.environ, JAX_PLATFORMS="cpu")
-
-
-def one_line(capsys):
-    err = capsys.readouterr().err
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err.strip()
 
 
 @pytest.fixture(scope="module")
