@@ -7,6 +7,9 @@ forces and diagnostics.
 """
 
 from . import constitutive as constitutive
+from ._absorbing import Dashpots as Dashpots
+from ._absorbing import dashpots as dashpots
+from ._absorbing import face_points as face_points
 from ._balance import balance_at as balance_at
 from ._balance import rest_balance as rest_balance
 from ._boundary import AbstractBoundary as AbstractBoundary

@@ -49,6 +49,13 @@ class AbstractBoundary(eqx.Module):
         """Constrain particle velocities; most boundaries act on the grid only."""
         return v
 
+    def absorb(self, grid: Grid, nodes, m, p, dt):
+        """The updated nodal momentum ``p`` (after the step's forces and the conditions of
+        :meth:`apply_grid`) with the boundary's own implicit forces, given the nodal mass
+        ``m`` and the step ``dt``; none for most boundaries (the dashpots of
+        :class:`~jaxmpm.mpm.Dashpots` have some)."""
+        return p
+
 
 class BoxWalls(AbstractBoundary):
     """Walls on the faces of the grid box.

@@ -168,7 +168,8 @@ def grid_update(model, nodes, m, mom, f, ref=None):
     ``f += m b(x_i)`` (plus ``m a_i`` of the model's balance field, if any; and, with a
     hydrostatic reference, the reference's residual at the
     nodes that material fills, from the scatter of :func:`reference_share`),
-    ``p^{n+1} = p + dt f`` under the boundary conditions, ``v^{n+1} = p^{n+1} / m``,
+    ``p^{n+1} = p + dt f`` under the boundary conditions (and with the boundaries' implicit
+    forces), ``v^{n+1} = p^{n+1} / m``,
     ``a = (v^{n+1} - p / m) / dt``."""
     f = f + m[:, None] * model.body_force.acceleration(nodes)
     if model.balance is not None:  # a resting state's discrete balance (see _balance)
@@ -178,7 +179,10 @@ def grid_update(model, nodes, m, mom, f, ref=None):
         full = filled(deepest(phi, model.grid.shape))
         f = f + full[:, None] * ref[:, 1:]
     v_old = divide(mom, m, model.mass_cutoff)
-    v_new = divide(constrain(model, nodes, mom + model.dt * f), m, model.mass_cutoff)
+    p_new = constrain(model, nodes, mom + model.dt * f)
+    for b in model.boundaries:  # implicit boundary forces (absorbing dashpots)
+        p_new = b.absorb(model.grid, nodes, m, p_new, model.dt)
+    v_new = divide(p_new, m, model.mass_cutoff)
     return (v_new - v_old) / model.dt, v_new
 
 
