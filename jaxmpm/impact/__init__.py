@@ -1,6 +1,7 @@
 """The coupling of the regimes: the nested configuration, the material library, frames, the
 target and the impactor, the traced properties, the coupled step and the hand-offs."""
 
+from ._config import BASES as BASES
 from ._config import RESTS as RESTS
 from ._config import SIDES as SIDES
 from ._config import Discretisation as Discretisation

@@ -98,7 +98,8 @@ class FlightConfig:
         require(self.margin_capture >= 0, "margin_capture", self.margin_capture, ">= 0 [m]")
 
 
-SIDES = ("roller", "free")
+SIDES = ("roller", "free", "absorbing")
+BASES = ("reflecting", "absorbing")
 RESTS = ("balanced", "plain")
 
 _GROUPS = {"site": Site, "discretisation": Discretisation, "flight": FlightConfig}
@@ -125,8 +126,13 @@ class GrazingConfig:
     viscosity_quadratic: float = 1.5
     viscosity_linear: float = 0.06
     #: the patch's four sides: "roller" (held along their normals below the surface, as if
-    #: the shell went on) or "free" (a free edge that the patch's own stress pushes out)
+    #: the shell went on), "free" (a free edge that the patch's own stress pushes out) or
+    #: "absorbing" (Lysmer-Kuhlemeyer dashpots: waves leave; needs rest="balanced")
     sides: str = "roller"
+    #: the rest of the planet below the patch: "reflecting" (a rigid sphere; waves ring
+    #: in the patch) or "absorbing" (Lysmer-Kuhlemeyer dashpots on the base sphere: waves
+    #: leave; the patch's weight is held by the balance field, so rest="balanced")
+    base: str = "reflecting"
     #: the patch at rest: "balanced" (its discrete imbalance at rest cancelled by a fixed
     #: nodal field, jaxmpm.mpm.rest_balance, so that the patch alone stays put) or "plain"
     #: (the grid's force as it is: the patch alone settles and creeps)
@@ -193,6 +199,15 @@ class GrazingConfig:
         require(self.physics in PHYSICS, "physics", self.physics, f"one of {PHYSICS}")
         require(self.sides in SIDES, "sides", self.sides, f"one of {SIDES}")
         require(self.rest in RESTS, "rest", self.rest, f"one of {RESTS}")
+        require(self.base in BASES, "base", self.base, f"one of {BASES}")
+        for name, others in (("base", "reflecting"), ("sides", "roller or free")):
+            require(
+                getattr(self, name) != "absorbing" or self.rest == "balanced",
+                name,
+                getattr(self, name),
+                f'{others} with rest="plain" (dashpots carry no static load: only the balance '
+                "field holds the patch's weight)",
+            )
 
     def replace(self, **changes) -> GrazingConfig:
         """A copy with fields replaced by name, in whichever group holds them

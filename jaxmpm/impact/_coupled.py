@@ -31,18 +31,17 @@ from ..mpm import (
     Autodiff,
     Particles,
     PointMassGravity,
-    ReflectingSphere,
-    SphericalSides,
     State,
     kdk,
     rest_balance,
     stencil,
     step,
 )
+from ._bounds import boundaries_for
 from ._config import GrazingConfig
 from ._frames import site_axes, to_site
 from ._impactor import impactor_materials, unit_ball
-from ._library import MATERIALS, constitutive_for, material_names
+from ._library import MATERIALS, constitutive_for, material_names, materials
 from ._properties import Properties, check_properties, patch_state
 from ._target import geostatic, grid_for, patch
 from ._timestep import time_step
@@ -80,18 +79,12 @@ def model_for(cfg, rule: AbstractRule = Autodiff(), props: Properties | None = N
                 - jnp.sum(props.layers - jnp.asarray(cfg.layer_thicknesses, props.layers.dtype))
             )
     grid = grid_for(cfg)
-    boundaries = (ReflectingSphere(centre, bottom, dtype),)
-    if cfg.sides == "roller":
-        p = patch(cfg)
-        boundaries += (
-            SphericalSides(
-                centre,
-                R,
-                (p.s_edges[0] / R, p.s_edges[-1] / R),
-                (p.w_edges[0] / R, p.w_edges[-1] / R),
-                dtype,
-            ),
-        )
+    if props is None:
+        with jax.ensure_compile_time_eval():
+            boundaries = boundaries_for(cfg, centre, bottom, dtype, materials(cfg, dtype))
+    else:
+        elastic = jax.tree.map(lambda a: a.astype(dtype), props.elastic)
+        boundaries = boundaries_for(cfg, centre, bottom, dtype, elastic, props.layers)
     model = MPM(
         grid=grid,
         materials=mats,

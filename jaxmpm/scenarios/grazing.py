@@ -11,6 +11,7 @@ from ..constants import SI
 from ..errors import ConfigError
 from ..gravity import ImpactParams, impact_params
 from ..impact import (
+    BASES,
     PHYSICS,
     RESTS,
     SIDES,
@@ -137,6 +138,7 @@ def _build(c) -> GrazingSetup:
         cores=CORES[c["cores"]],
         physics=c["physics"],
         sides=c["sides"],
+        base=c["base"],
         rest=c["rest"],
         viscosity_quadratic=c["viscosity_quadratic"],
         viscosity_linear=c["viscosity_linear"],
@@ -335,8 +337,17 @@ GRAZING = register(
                 "roller",
                 "-",
                 "the patch's four sides: roller (held along their normals below the surface, "
-                "as if the shell went on) or free (free edges)",
+                "as if the shell went on), free (free edges) or absorbing (Lysmer-Kuhlemeyer "
+                "dashpots: waves leave; needs rest=balanced)",
                 choices=SIDES,
+            ),
+            Parameter(
+                "base",
+                "reflecting",
+                "-",
+                "the planet below the patch: reflecting (a rigid sphere) or absorbing "
+                "(Lysmer-Kuhlemeyer dashpots on the base: waves leave; needs rest=balanced)",
+                choices=BASES,
             ),
             Parameter(
                 "rest",
