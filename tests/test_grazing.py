@@ -662,3 +662,25 @@ def test_sigkill_at_random_points_then_resume_matches_an_uninterrupted_run(tmp_p
     with h5py.File(full) as a, h5py.File(part) as b:
         for key in ("snapshots/x", "budget/mass_free", "outcome/trench/depth"):
             assert np.array_equal(a[key][()], b[key][()]), key
+
+
+def test_the_smooth_surface_stays_finite_with_material_far_above_the_ground():
+    """Patch particles still on the grid far above the ground (the jets of a heavy
+    impactor: 10,000 km here) take no part in the smooth surface, which stays finite with
+    finite gradients (their exponent ``exp(alt / T)`` would overflow, and ``0 * inf`` is
+    NaN), and equals the map without them."""
+    from jaxmpm.outcome._surface import smooth_surface
+
+    p = jaxmpm.impact.patch(CFG)
+    n = len(p.x)
+    x = jnp.asarray(p.x)
+    phase = jnp.zeros(n, jnp.int32)
+    top = smooth_surface(CFG, x, phase, n)
+    lifted = x.at[0, 2].add(1e7)
+    got = smooth_surface(CFG, lifted, phase, n)
+    assert bool(jnp.all(jnp.isfinite(got)))
+    g = jax.grad(lambda y: smooth_surface(CFG, y, phase, n).sum())(lifted)
+    assert bool(jnp.all(jnp.isfinite(g)))
+    without = smooth_surface(CFG, x.at[0, 2].add(1e5), phase, n)  # above 3 spacings
+    np.testing.assert_allclose(np.asarray(got), np.asarray(without), rtol=1e-12)
+    assert not np.allclose(np.asarray(got), np.asarray(top))  # that particle counted before

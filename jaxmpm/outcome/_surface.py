@@ -92,7 +92,9 @@ def smooth_surface(cfg, x, phase, n_patch: int):
     near = jnp.where(phase[:n_patch] == ON_GRID, u * u * (3 - 2 * u), 0.0)
     T = temperature(cfg)
     ref = jax.lax.stop_gradient(jnp.max(jnp.where(near > 0, alt, -cfg.thickness)))
-    e = near * jnp.exp((alt - ref) / T)
+    # alt <= ref where near > 0; particles far above (near = 0) would overflow exp, and
+    # 0 * inf is NaN: their exponent is clipped (double where, finite gradients)
+    e = jnp.where(near > 0, near * jnp.exp(jnp.minimum(alt - ref, 0.0) / T), 0.0)
     acc = jnp.zeros(ns * nw + 1, alt.dtype)
     for di in (-1, 0, 1):
         for dj in (-1, 0, 1):
