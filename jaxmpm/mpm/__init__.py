@@ -26,6 +26,7 @@ from ._diagnostics import total_energy as total_energy
 from ._diagnostics import total_mass as total_mass
 from ._forces import AbstractBodyForce as AbstractBodyForce
 from ._forces import PointMassGravity as PointMassGravity
+from ._forces import RotatingFrame as RotatingFrame
 from ._forces import UniformBodyForce as UniformBodyForce
 from ._forces import kdk as kdk
 from ._grid import Grid as Grid

@@ -1,9 +1,10 @@
-"""Body-force fields: acceleration as a function of position.
+"""Body-force fields: acceleration as a function of position (and, in a rotating frame,
+of velocity).
 
 One interface for every gravity field of the code: the MPM step evaluates it at the grid
-nodes (the nodal external force is ``m_i b(x_i)``), the kick-drift-kick step of free
-particles at their positions, and :class:`jaxmpm.gravity.PlanetGravity` (point mass + J2)
-implements it for the free flights.
+nodes (the nodal external force is ``m_i b(x_i)``, plus ``m_i c(v_i)`` for a field with a
+velocity part), the kick-drift-kick step of free particles at their positions, and
+:class:`jaxmpm.gravity.PlanetGravity` (point mass + J2) implements it for the free flights.
 """
 
 from __future__ import annotations
@@ -22,6 +23,11 @@ class AbstractBodyForce(eqx.Module):
     @abc.abstractmethod
     def acceleration(self, x: Float[Array, "... dim"]) -> Float[Array, "... dim"]:
         """The acceleration [m/s^2] at positions ``x`` [m]."""
+
+    def coriolis(self, v: Float[Array, "... dim"]) -> Float[Array, "... dim"] | None:
+        """The velocity part of the acceleration, linear in ``v`` [m/s] (so that it applies
+        to momenta too); None for the fields that have none."""
+        return None
 
 
 class UniformBodyForce(AbstractBodyForce):
@@ -56,10 +62,45 @@ class PointMassGravity(AbstractBodyForce):
         return jnp.where(r2 > 0, -(self.gm.astype(x.dtype) * inv * inv * inv) * r, 0.0)
 
 
+class RotatingFrame(AbstractBodyForce):
+    """``base`` seen from a frame turning at angular velocity ``omega`` [rad/s] about an
+    axis through ``centre``: the centrifugal ``-omega x (omega x (x - c))`` added to the
+    field, and the Coriolis ``-2 omega x v`` as its velocity part."""
+
+    base: AbstractBodyForce
+    omega: Float[Array, " 3"]
+    centre: Float[Array, " 3"]
+
+    def __init__(self, base, omega, centre, dtype=None):
+        self.base = base
+        self.omega = jnp.asarray(omega, dtype)
+        self.centre = jnp.asarray(centre, dtype)
+
+    def acceleration(self, x):
+        w = jnp.broadcast_to(self.omega.astype(x.dtype), x.shape)
+        r = x - jnp.broadcast_to(self.centre.astype(x.dtype), x.shape)
+        return self.base.acceleration(x) - jnp.cross(w, jnp.cross(w, r))
+
+    def coriolis(self, v):
+        return -2.0 * jnp.cross(jnp.broadcast_to(self.omega.astype(v.dtype), v.shape), v)
+
+
+def kick(field: AbstractBodyForce, r, v, h):
+    """``v`` after a kick of ``h`` [s] at fixed ``r``: ``v + h b(r)``, and with a velocity
+    part ``c(v)`` (the Coriolis force) ``v + h (b + c(v_mid))`` at Heun's midpoint
+    ``v_mid = v + h/2 (b + c(v))``: second order, so that the kick-drift-kick split and
+    the MPM step's nodal update stay second order in the frame's turn per step."""
+    a = field.acceleration(r)
+    c = field.coriolis(v)
+    if c is None:
+        return v + h * a
+    return v + h * (a + field.coriolis(v + 0.5 * h * (a + c)))
+
+
 def kdk(field: AbstractBodyForce, r, v, dt):
     """One kick-drift-kick leapfrog step in ``field`` (symplectic, second order, time
-    reversible)."""
-    v = v + 0.5 * dt * field.acceleration(r)
+    reversible; with a velocity part, second order, not symplectic: :func:`kick`)."""
+
+    v = kick(field, r, v, 0.5 * dt)
     r = r + dt * v
-    v = v + 0.5 * dt * field.acceleration(r)
-    return r, v
+    return r, kick(field, r, v, 0.5 * dt)

@@ -165,13 +165,17 @@ def constrain_particles(model, x, v):
 
 def grid_update(model, nodes, m, mom, f, ref=None):
     """Nodal acceleration and updated velocity from nodal mass, momentum and force:
-    ``f += m b(x_i)`` (plus ``m a_i`` of the model's balance field, if any; and, with a
-    hydrostatic reference, the reference's residual at the
+    ``f += m b(x_i)`` (and the body force's velocity part ``c(p)``, the Coriolis force of
+    a rotating frame, explicit in the momentum; plus ``m a_i`` of the model's balance
+    field, if any; and, with a hydrostatic reference, the reference's residual at the
     nodes that material fills, from the scatter of :func:`reference_share`),
     ``p^{n+1} = p + dt f`` under the boundary conditions (and with the boundaries' implicit
     forces), ``v^{n+1} = p^{n+1} / m``,
     ``a = (v^{n+1} - p / m) / dt``."""
     f = f + m[:, None] * model.body_force.acceleration(nodes)
+    coriolis = model.body_force.coriolis(mom)  # m c(v) = c(m v): linear in v
+    if coriolis is not None:  # at Heun's midpoint of the step (second order in its turn)
+        f = f + model.body_force.coriolis(mom + 0.5 * model.dt * (f + coriolis))
     if model.balance is not None:  # a resting state's discrete balance (see _balance)
         f = f + m[:, None] * balance_at(model.grid, model.balance, nodes)
     if ref is not None:
