@@ -264,7 +264,7 @@ def run_grazing(
 
     def chunk(k):
         if k not in chunks:
-            chunks[k] = eqx.filter_jit(lambda c: mpm_phase(cfg, c, mode, steps=k))
+            chunks[k] = eqx.filter_jit(lambda c: mpm_phase(cfg, c, mode, steps=k, axes=start.axes))
         return chunks[k]
 
     c, done = start.coupled, 0

@@ -126,13 +126,15 @@ def mpm_phase(
     mode: AbstractMode = ReverseMode(),
     properties: Properties | None = None,
     steps: int | None = None,
+    axes=None,
 ):
     """``steps`` (default all) coupled steps of the MPM phase from ``start``: the final
     state and the budget per step (over ``cfg.discretisation.slabs`` devices where that
-    is set: :func:`jaxmpm.impact.coupled_phase`)."""
+    is set: :func:`jaxmpm.impact.coupled_phase`).  ``axes``: the site axes of a rotating
+    run that starts from a :class:`Coupled` state (a :class:`Start` carries its own)."""
     return coupled_phase(
         cfg,
-        model_for(cfg, mode.rule, properties),
+        model_for(cfg, mode.rule, properties, start.axes if isinstance(start, Start) else axes),
         start.coupled if isinstance(start, Start) else start,
         n_steps(cfg) if steps is None else steps,
         checkpoints=mode.checkpoints,

@@ -19,8 +19,11 @@ from ._coupled import coupled_step as coupled_step
 from ._coupled import gravity_for as gravity_for
 from ._coupled import initial as initial
 from ._coupled import model_for as model_for
+from ._frames import from_inertial as from_inertial
 from ._frames import radial as radial
+from ._frames import rotation_rate as rotation_rate
 from ._frames import site_axes as site_axes
+from ._frames import to_inertial as to_inertial
 from ._frames import to_planet as to_planet
 from ._frames import to_site as to_site
 from ._impactor import impactor_materials as impactor_materials

@@ -26,6 +26,10 @@ class Site:
     longitude: float = math.radians(-59.2)
     zone_radius: float = 150e3  # collision zone about the contact point [m]
     start_distance: float = 10 * 3389.5e3  # approach start, from the planet centre [m]
+    #: Mars's rotation: the MPM phase in the frame that turns with the surface (Coriolis
+    #: and centrifugal forces; the impactor enters it at its inertial state less the
+    #: surface's motion), and the flight from the inertial state (jaxmpm.impact._frames)
+    rotating: bool = False
 
     def __post_init__(self):
         require(

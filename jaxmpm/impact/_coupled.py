@@ -31,6 +31,7 @@ from ..mpm import (
     Autodiff,
     Particles,
     PointMassGravity,
+    RotatingFrame,
     State,
     kdk,
     rest_balance,
@@ -39,7 +40,7 @@ from ..mpm import (
 )
 from ._bounds import boundaries_for
 from ._config import GrazingConfig
-from ._frames import site_axes, to_site
+from ._frames import from_inertial, rotation_rate, site_axes, to_site
 from ._impactor import impactor_materials, unit_ball
 from ._library import MATERIALS, constitutive_for, material_names, materials
 from ._properties import Properties, check_properties, patch_state
@@ -55,9 +56,13 @@ class Coupled(eqx.Module):
     phase: Int[Array, " n"]  # ON_GRID, FREE or LANDED
 
 
-def model_for(cfg, rule: AbstractRule = Autodiff(), props: Properties | None = None) -> MPM:
+def model_for(
+    cfg, rule: AbstractRule = Autodiff(), props: Properties | None = None, axes=None
+) -> MPM:
     """The MPM model of the impact zone (``rule``: see :class:`jaxmpm.mpm.MPM`; ``simulate``
-    uses the fused rules), with the materials of ``props`` if given."""
+    uses the fused rules), with the materials of ``props`` if given.  With the planet's
+    rotation (``cfg.site.rotating``) the body force is that of the turning site frame
+    whose ``axes`` (:func:`site_axes`; default the nominal azimuth's) the run has."""
     dtype = jnp.dtype(cfg.discretisation.dtype)
     R = SI["mars_radius"]
     with jax.ensure_compile_time_eval():
@@ -85,10 +90,16 @@ def model_for(cfg, rule: AbstractRule = Autodiff(), props: Properties | None = N
     else:
         elastic = jax.tree.map(lambda a: a.astype(dtype), props.elastic)
         boundaries = boundaries_for(cfg, centre, bottom, dtype, elastic, props.layers)
+    body = PointMassGravity(centre, SI["mars_gm"], dtype)
+    if cfg.site.rotating:
+        if axes is None:
+            axes = nominal_axes(cfg)
+        omega = rotation_rate() * jnp.asarray(axes)[:, 2]  # the planet's axis, site frame
+        body = RotatingFrame(body, omega.astype(dtype), centre, dtype)
     model = MPM(
         grid=grid,
         materials=mats,
-        body_force=PointMassGravity(centre, SI["mars_gm"], dtype),
+        body_force=body,
         boundaries=boundaries,
         dt=time_step(cfg),
         mass_cutoff=1e-9
@@ -108,6 +119,12 @@ def model_for(cfg, rule: AbstractRule = Autodiff(), props: Properties | None = N
     else:
         balance = rest_balance(model, patch_at_rest(cfg, props))
     return eqx.tree_at(lambda m: m.balance, model, balance, is_leaf=lambda a: a is None)
+
+
+def nominal_axes(cfg):
+    """The site axes of the nominal parameters' azimuth."""
+    site = cfg.site
+    return site_axes(jnp.asarray(site.latitude), jnp.asarray(site.longitude), cfg.nominal().azimuth)
 
 
 def _materials(cfg, props, dtype):
@@ -192,8 +209,11 @@ def initial(params: ImpactParams, cfg, adjoint=None, props: Properties | None = 
     axes = site_axes(
         jnp.asarray(cfg.site.latitude), jnp.asarray(cfg.site.longitude), params.azimuth
     )
-    centre = to_site(a.entry_r[None], axes, R)[0]
-    v_site = a.entry_v @ axes.T
+    entry_r, entry_v = a.entry_r, a.entry_v
+    if cfg.site.rotating:  # into the frame that turns with the surface
+        entry_r, entry_v = from_inertial(entry_r, entry_v, a.entry_time)
+    centre = to_site(entry_r[None], axes, R)[0]
+    v_site = entry_v @ axes.T
     r_i = impactor_radius(params.mass, params.density)
     unit = jnp.asarray(unit_ball(cfg.impactor_particles))
     xi = centre[None] + r_i * unit
@@ -215,7 +235,11 @@ def initial(params: ImpactParams, cfg, adjoint=None, props: Properties | None = 
         zero = jnp.zeros((n_i, 6), dtype)
         vol_i = _at_rest(cfg, props, m_i.astype(dtype), vol_i, zero, mat_i)
     x = jnp.concatenate([rest.x, xi.astype(dtype)])
-    v = jnp.concatenate([rest.v, jnp.broadcast_to(v_site, (n_i, 3)).astype(dtype)])
+    v_i = jnp.broadcast_to(v_site, (n_i, 3))
+    if cfg.site.rotating:  # not spinning in the inertial frame: -Omega x (x - centre) here
+        omega = jnp.broadcast_to(rotation_rate() * axes[:, 2], (n_i, 3))
+        v_i = v_i - jnp.cross(omega, xi - centre[None])
+    v = jnp.concatenate([rest.v, v_i.astype(dtype)])
     mass = jnp.concatenate([rest.mass, m_i.astype(dtype)])
     volume = jnp.concatenate([rest.volume, vol_i])
     stress = jnp.concatenate([rest.stress, jnp.zeros((n_i, 6), dtype)])

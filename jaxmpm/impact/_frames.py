@@ -5,6 +5,11 @@ the track (the horizontal direction of the impactor's velocity), ``y = z x x`` a
 the planet centre is at ``(0, 0, -R)``.  MPM runs in this frame (local coordinates keep
 float32 resolution); free flight after the MPM phase runs in the planet-centred frame
 (``z`` the rotation axis), where J2 is defined.
+
+With the planet's rotation (``Site.rotating``) the site frame turns with the surface: it is
+the inertial site frame at ``t = 0`` (first contact of the nominal approach), turned about
+the planet's axis by ``Omega t``.  :func:`from_inertial` and :func:`to_inertial` move
+planet-centred states between the inertial frame and the turning one.
 """
 
 from __future__ import annotations
@@ -48,3 +53,33 @@ def radial(x):
     rc = x + np.array([0.0, 0.0, R])
     r = np.linalg.norm(rc, axis=-1)
     return R - r, rc / r[:, None]
+
+
+def rotation_rate() -> float:
+    """Mars's sidereal rotation rate ``Omega`` [rad/s]."""
+    return 2.0 * np.pi / SI["mars_rotation_period"]
+
+
+def _about_z(angle, r):
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    return jnp.stack([c * x - s * y, s * x + c * y, z], -1)
+
+
+def _spin(r):
+    """``Omega z x r`` (the velocity of a point at rest on the turning planet)."""
+    w = rotation_rate()
+    zero = jnp.zeros_like(r[..., 0])
+    return jnp.stack([-w * r[..., 1], w * r[..., 0], zero], -1)
+
+
+def from_inertial(r, v, t):
+    """Planet-centred position and velocity at time ``t`` [s], inertial -> turning."""
+    r_rot = _about_z(-rotation_rate() * t, r)
+    return r_rot, _about_z(-rotation_rate() * t, v) - _spin(r_rot)
+
+
+def to_inertial(r, v, t):
+    """Planet-centred position and velocity at time ``t`` [s], turning -> inertial."""
+    angle = rotation_rate() * t
+    return _about_z(angle, r), _about_z(angle, v + _spin(r))

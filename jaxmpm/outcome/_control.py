@@ -44,7 +44,7 @@ def control_final(
     n_patch = start.n_patch
     c = start.coupled
     c = eqx.tree_at(lambda q: q.phase, c, c.phase.at[n_patch:].set(LANDED))
-    model = model_for(cfg, rule, props)
+    model = model_for(cfg, rule, props, start.axes)
     return coupled_phase(cfg, model, c, n_steps(cfg), False, checkpoints)[0], n_patch
 
 

@@ -19,7 +19,7 @@ from ..gravity.capture import (
     capture_weight,
     classify,
 )
-from ..impact import FREE, LANDED, Coupled, Start, to_planet
+from ..impact import FREE, LANDED, Coupled, Start, to_inertial, to_planet
 
 
 class Ejecta(NamedTuple):
@@ -117,6 +117,8 @@ def ejecta(cfg, start: Start, c: Coupled, gravity: PlanetGravity, idx=None, adjo
     v_pc = v.astype(jnp.float64) @ start.axes.astype(jnp.float64)
     free = phase == FREE
     t0 = c.state.time.astype(jnp.float64)
+    if cfg.site.rotating:  # the turning site frame's state, inertial
+        r_pc, v_pc = to_inertial(r_pc, v_pc, t0)
     t1 = jnp.where(free, cfg.flight.t_end, t0 + 1e-9)  # the others' flights are not kept
     crit = Criteria(margin=cfg.flight.margin_capture)
     f = _free_flights(

@@ -150,6 +150,7 @@ def _build(c) -> GrazingSetup:
             latitude=math.radians(c["latitude"]),
             longitude=math.radians(c["longitude"]),
             zone_radius=c["zone_radius"],
+            rotating=c["rotation"],
         ),
         discretisation=Discretisation(
             spacing=c["spacing"],
@@ -315,6 +316,13 @@ GRAZING = register(
                 lambda v: v > 0,
             ),
             Parameter("j2", True, "-", "Mars's J2 in the free flight"),
+            Parameter(
+                "rotation",
+                False,
+                "-",
+                "Mars's rotation: the MPM phase in the frame turning with the surface "
+                "(Coriolis and centrifugal forces), the flight from the inertial state",
+            ),
             Parameter(
                 "capture_margin",
                 0.0,
