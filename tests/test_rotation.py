@@ -152,8 +152,9 @@ def test_a_launch_flown_in_the_turning_frame_lands_where_the_inertial_flight_doe
 def test_a_rotating_impact_meets_the_moving_ground():
     """``simulate`` with the rotation on (the reduced configuration).  The impactor enters
     the turning frame with its inertial velocity less the ground's at the entry point
-    (its particles' mean, to 1e-6); heading 105 deg, nearly east, it meets ground that moves away from it
-    at about 230 m/s, so its speed against the ground is lower and so is the shock: the
+    (its particles' mean, to 1e-6); heading 105 deg, nearly east, it meets ground that
+    moves away from it at about 230 m/s, so its speed against the ground is lower and so
+    is the shock: the
     peak pressure lower than without the rotation (measured 2.7 %), by less than the
     cube of the speed ratio would make it.  Every outcome is finite."""
     p = CFG.nominal()
