@@ -93,8 +93,10 @@ def smooth_surface(cfg, x, phase, n_patch: int):
     T = temperature(cfg)
     ref = jax.lax.stop_gradient(jnp.max(jnp.where(near > 0, alt, -cfg.thickness)))
     # alt <= ref where near > 0; particles far above (near = 0) would overflow exp, and
-    # 0 * inf is NaN: their exponent is clipped (double where, finite gradients)
-    e = jnp.where(near > 0, near * jnp.exp(jnp.minimum(alt - ref, 0.0) / T), 0.0)
+    # 0 * inf is NaN: their exponent is 0 (a double where: finite gradients, and the
+    # particle at the maximum keeps its whole derivative, which a minimum would halve)
+    lift = jnp.where(near > 0, alt - ref, 0.0)
+    e = jnp.where(near > 0, near * jnp.exp(lift / T), 0.0)
     acc = jnp.zeros(ns * nw + 1, alt.dtype)
     for di in (-1, 0, 1):
         for dj in (-1, 0, 1):
