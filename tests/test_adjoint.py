@@ -46,6 +46,7 @@ def _loss(model, state, active, weights, n):
     return lambda leaves: sum(jnp.sum(w * a) for w, a in zip(weights, f(leaves)))
 
 
+@pytest.mark.validation
 @pytest.mark.parametrize("steps", [1, 5])
 def test_fused_vjp_equals_autodiff(case, steps):
     model, fused, state, on, w = case
@@ -67,6 +68,7 @@ def test_fused_vjp_without_active_mask(case):
     )
 
 
+@pytest.mark.validation
 def test_fused_vjp_gives_model_parameter_gradients(case):
     """Reverse mode is what many-parameter fits use: material constants, the strength
     table, gravity and the sphere get their cotangents from the same rule."""

@@ -58,6 +58,7 @@ def test_zone_entry_is_exact(run):
     assert float(ap.start_time) < float(ap.entry_time) < 0.0
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 @pytest.mark.parametrize("speed", [10e3, 3.4e3])
 def test_entry_state_gradients_match_central_differences(speed):

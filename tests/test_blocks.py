@@ -104,6 +104,7 @@ def test_axisymmetric_column_as_on_the_dense_grid():
     _assert_same_state(_steps(models[1], s0, 40), _steps(models[0], s0, 40))
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_impact_state_forward_and_derivatives_as_on_the_dense_grid(impact):
     """The reduced grazing impact after contact (the reflecting sphere, point-mass gravity,

@@ -45,6 +45,7 @@ def test_a_study_that_cannot_run_is_refused_in_one_line(tmp_path, capsys, argv, 
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_a_study_writes_its_runs_metrics_and_summary_and_resumes(tmp_path, capsys):
     """Three Courant numbers: each run file complete; the study file's metrics are the run

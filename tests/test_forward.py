@@ -109,6 +109,7 @@ def test_fused_rule_is_musl_only():
         dataclasses.replace(model, rule="reverse")
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_fused_rule_hands_model_parameter_tangents_to_autodiff(case):
     """Tangents of material constants (what simulate's properties= differentiates) go to

@@ -57,6 +57,7 @@ P0 = jnp.asarray([1000.0, 1.0], jnp.float64)
 EPS = np.array([1e-3, 1e-6])  # relative steps ~1e-6: truncation ~1e-12, round-off ~1e-10
 
 
+@pytest.mark.validation
 @pytest.mark.parametrize(
     "checkpoints",
     [

@@ -45,6 +45,7 @@ def outcome():
     )
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_mass_budget_closes_every_step(outcome):
     b = outcome.budget
@@ -240,6 +241,7 @@ def test_obliquity_trend():
     assert float(tr.volume[1]) > 1.5 * float(tr.volume[0])
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_soft_captured_mass_through_the_flight_stage_matches_finite_differences(outcome):
     """simulate's ejecta stage (diffrax free flight to t_end with re-impact and escape
@@ -321,6 +323,7 @@ def test_surface_launches_under_the_central_force_are_never_captured(outcome):
     assert np.all(np.isin(klass, [1, 2])) and np.sum(klass == 1) > n // 2
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
     """ejecta solves the free particles a chunk at a time, sorted first, skipping chunks
@@ -376,6 +379,7 @@ def test_free_flights_do_not_depend_on_the_chunking(outcome, monkeypatch):
             )
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_vmap_equals_loop():
     """On the block-sparse grid, whose layout then differs between the batch's members
@@ -398,6 +402,7 @@ def test_vmap_equals_loop():
     np.testing.assert_allclose(np.asarray(batched), single, rtol=1e-8)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_jvp_and_grad_of_soft_measures_match_finite_differences():
     """On the block-sparse grid (the inference tests' derivatives run on the dense one)."""
@@ -433,6 +438,7 @@ def test_jvp_and_grad_of_soft_measures_match_finite_differences():
         np.testing.assert_allclose(g[k], jv, rtol=1e-8)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_cli_run_info_plot_and_resume_to_the_same_result(tmp_path, monkeypatch, capsys):
     """A run, and the same run interrupted and resumed on the block-sparse grid: the same
@@ -537,6 +543,7 @@ def test_presets_and_the_literal_table2_warning(capsys, tmp_path):
     assert "angle" in capsys.readouterr().err
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_float32_forward_mode_is_finite_and_agrees_with_float64():
     """Planetary masses overflow float32 in a quotient's JVP unless the step divides by the
@@ -589,6 +596,7 @@ def test_plot_refuses_an_unwritable_directory_in_one_line(tmp_path, capsys):
     assert not (tmp_path / "p").exists()
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_sigkill_at_random_points_then_resume_matches_an_uninterrupted_run(tmp_path, capsys):
     """The run killed with SIGKILL at random moments (seeded) while it writes chunks and

@@ -42,6 +42,7 @@ def outcome():
     return jaxmpm.simulate(P0, CFG, control=jaxmpm.control_run(CFG))
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_hydrodynamic_impact_runs_end_to_end(outcome):
     """The run finishes with a finite outcome; the shocked material heats: the impactor's
@@ -71,6 +72,7 @@ def test_budget_records_shock_pressure_and_melting(outcome):
         assert melted[-1, names.index(name)] > 0, name
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_hydrodynamic_forward_and_reverse_gradients_agree():
     """The gradient of the trench's smooth volume with respect to the impact parameters by

@@ -265,6 +265,7 @@ def test_hypervelocity_state_is_shocked(hypervelocity):
     assert D.max() == 1.0 and np.any((D > 0) & (D < 1))  # damaged, and damaging
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_fused_rules_cover_the_hydrodynamic_step(hypervelocity):
     """The fused forward rule's tangents and the hand-written adjoint's cotangents through
@@ -310,6 +311,7 @@ def test_hydrodynamic_gradient_matches_finite_differences(hypervelocity):
         np.testing.assert_allclose(np.asarray(g[i]).sum(), float(np.asarray(fd).sum()), rtol=1e-5)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 @pytest.mark.parametrize("path", ["compressed", "across the blend"])
 def test_step_gradients_through_eos_viscosity_and_damage(path):

@@ -166,6 +166,7 @@ def test_orbit_loss_gradients_finite_and_match_finite_differences():
 
 
 # --------------------------------------------------------------------------- gradients
+@pytest.mark.validation
 @pytest.mark.slow
 def test_forward_reverse_and_finite_differences_agree(short_target):
     """d loss / d(angle, speed, mass) through simulate, float64, a reduced config: forward
@@ -200,6 +201,7 @@ def test_bounds_transform_round_trip_and_refusals():
             tf.unbounded(bad)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_fit_recovers_synthetic_parameters(synthetic, tmp_path):
     """From (14 deg, 11.5 km/s, 1.6 x mass): the angle comes back within 0.5 deg and the
@@ -270,6 +272,7 @@ def test_fit_refuses_bad_input_before_compiling(synthetic):
         inf.named("phobos-deimos", 0.5)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_lbfgs_and_nonfinite_guard(short_target, tmp_path):
     cfg, tgt = SHORT, short_target
@@ -399,6 +402,7 @@ def test_gauss_newton_is_exact_for_badly_scaled_columns_and_flags_undetermined_o
     assert np.all(np.isinf(np.diag(inf.gauss_newton(np.zeros((4, 3))))))
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synthetic):
     """The Laplace covariance is ``(J^T J)^-1`` (exact for linear models, above) of the
@@ -456,6 +460,7 @@ def test_laplace_jacobian_matches_finite_differences_and_shows_a_degeneracy(synt
             inf.laplace(synthetic, CFG, kw.pop("x", x), **kw)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_landscape_slice_is_the_loss_and_compiles_once(truth_outcome, synthetic, tmp_path):
     """A 3 x 3 slice in (angle, mass) about the truth: zero at the centre (the loss on its
@@ -546,6 +551,7 @@ print(json.dumps({{"devices": jax.device_count(), "batched": res.trench_volume.t
 """
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
     out = tmp_path / "ens.h5"
@@ -568,6 +574,7 @@ def test_ensemble_sharded_over_two_cpu_devices_equals_a_loop(tmp_path):
 
 
 # -------------------------------------------------------------------------------- CLI
+@pytest.mark.validation
 @pytest.mark.slow
 def test_cli_fit_to_a_run_file_then_info_and_plot(tmp_path, capsys):
     """A synthetic recovery from the command line: run, fit its trench from 13 deg,
@@ -744,6 +751,7 @@ def _raise(kind):
     return call
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_multihost_example_runs_in_two_processes(tmp_path):
     """The jax.distributed example (docs/inference.md): two local processes, one CPU
@@ -790,6 +798,7 @@ def test_multihost_example_runs_in_two_processes(tmp_path):
     np.testing.assert_allclose(summ.escaped_mass, one.escaped_mass, rtol=1e-8)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_orbit_residuals_ignore_unbound_tails():
     """A capture weight's smooth tail on a hyperbolic orbit (weight 1e-200) neither enters
@@ -851,6 +860,7 @@ def test_orbit_residuals_of_a_vanishing_capture_stay_differentiable():
         assert np.all(np.isfinite(np.asarray(gv))) and np.all(np.isfinite(np.asarray(gw)))
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_an_interrupted_ensemble_keeps_its_finished_members_and_resumes(tmp_path, monkeypatch):
     """Three members one block at a time, interrupted during the second: the file keeps

@@ -19,6 +19,7 @@ def _run(model, state, n=15):
     return jaxmpm.repeated(lambda s: jaxmpm.step(model, s), n)(state)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 @pytest.mark.parametrize("scheme", ["musl", "usf"])
 def test_jit_equals_eager(scheme):

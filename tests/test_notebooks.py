@@ -13,6 +13,7 @@ HERE = os.path.join(os.path.dirname(__file__), "..", "notebooks")
 NOTEBOOKS = ["01_explore.ipynb", "02_ensemble.ipynb", "03_fit.ipynb"]
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch):

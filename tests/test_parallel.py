@@ -148,6 +148,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_one_run_over_2_4_and_8_devices_equals_the_one_device_run():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=8")
@@ -308,6 +309,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_the_grazing_impact_over_slabs_resumed_on_fewer_equals_the_one_device_run(tmp_path):
     """The grazing impact of the reduced configuration (150 s of MPM, so that particles
@@ -383,6 +385,7 @@ def forty_steps(model, state):
     return jax.lax.fori_loop(0, 40, lambda i, s: M.step(model, s), state)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_one_run_over_two_processes_equals_the_one_device_run():
     """``jax.distributed`` with two local processes of one CPU device each (gloo

@@ -81,6 +81,7 @@ def test_disks_energy_dip_falls_with_resolution():
     assert dips[1] < dips[0]  # measured 7.0% -> 5.7%
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_balls3d_energy_momentum_and_hertz_convergence():
     R, E, nu, rho, u = 0.1, 1e7, 0.3, 1000.0, 2.0

@@ -34,6 +34,7 @@ def errors(result, exact):
     return {side: getattr(result, side).errors(ex) for side, ex in zip(("target", "flyer"), exact)}
 
 
+@pytest.mark.validation
 @pytest.mark.parametrize(
     "flyer, target, speed",
     [

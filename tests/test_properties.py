@@ -90,6 +90,7 @@ def _loss(target, checkpoints=None, forward_mode=False):
     return f
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_the_configurations_own_properties_reproduce_it():
     """With ``properties(cfg)`` the run (and its control run, now traced inside) is the
@@ -110,6 +111,7 @@ def test_the_configurations_own_properties_reproduce_it():
     )
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_float32_runs_take_properties_of_either_precision():
     """A float32 run (the default dtype) under strict promotion: its own properties, or
@@ -191,6 +193,7 @@ def test_lithostatic_stress_and_masses_follow_the_layers():
     np.testing.assert_allclose(np.einsum("pi,pij,pj->p", nhat, sig, nhat), sv, rtol=1e-9)
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_gradient_over_properties_matches_central_differences(target):
     """d loss / d (E, rho, two thicknesses, cohesion, friction) in reverse mode with "sqrt"
@@ -219,6 +222,7 @@ def test_gradient_over_properties_matches_central_differences(target):
     np.testing.assert_allclose(g, fd2, rtol=5e-5, err_msg=str(NAMES))
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_forward_and_reverse_agree_over_properties(target):
     """jacfwd (forward_mode: the fused forward rule hands the model's tangents to JAX's own
@@ -299,6 +303,7 @@ def test_traced_thicknesses_are_checked_in_the_run():
         jax.block_until_ready(f(eqx.tree_at(lambda q: q.layers, BASE, BASE.layers.at[0].set(0.0))))
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_fit_properties_recovers_a_layer_thickness(tmp_path, capsys):
     """A synthetic trench made with the topsoil 30 % thicker: the fit, from the

@@ -45,6 +45,7 @@ def test_references_interpolate_their_tables_and_vanish_above_the_surface():
         M.ColumnReference([0.0, -1.0], [0.0, 1.0], [1.0, 1.0])
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_a_fluid_target_stays_at_rest_with_the_well_balanced_assembly():
     """The vertical impact's target alone, with no strength at all (a fluid, 2.4 GPa at its
@@ -73,6 +74,7 @@ def balanced(impact):
     return dataclasses.replace(model, reference=ref), state, on
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_fused_rules_equal_autodiff_with_a_reference(balanced, monkeypatch):
     """The fused adjoint and the fused forward rule differentiate the reference's scatter

@@ -148,6 +148,7 @@ def test_a_launch_flown_in_the_turning_frame_lands_where_the_inertial_flight_doe
     assert np.linalg.norm(np.asarray(r3 - r2)) > 1e3
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_a_rotating_impact_meets_the_moving_ground():
     """``simulate`` with the rotation on (the reduced configuration).  The impactor enters

@@ -118,6 +118,7 @@ def test_target_at_rest_without_the_projectile():
     assert moved < 1e-2, moved
 
 
+@pytest.mark.validation
 @pytest.mark.slow
 def test_peak_pressure_near_field_and_decay():
     """Without gravity at 8 cells per radius: the near-field plateau (mean over the first
