@@ -198,3 +198,20 @@ def test_absorbing_surfaces_need_the_balanced_rest():
     for name in ("base", "sides"):
         with pytest.raises(ConfigError, match=f"{name} = 'absorbing' is invalid"):
             CFG.replace(**{name: "absorbing", "rest": "plain"})
+
+
+def test_the_fused_rules_carry_the_dashpots():
+    """The hand-written adjoint and forward rules differentiate the absorbing step as JAX
+    does (the energy left against the dashpots' density, at a mismatch): to 1e-12."""
+
+    def left(rho, rule):
+        model, state, n = plane_wave("absorbing", cells=40, width=3.0, density=rho)
+        model = eqx.tree_at(lambda m: m.rule, model, rule)
+        return M.total_energy(model, run(model, state, n))
+
+    rho, one = jnp.asarray(1.5 * RHO), jnp.asarray(1.0)
+    want = jax.grad(lambda r: left(r, M.Autodiff()))(rho)
+    adjoint = jax.grad(lambda r: left(r, M.FusedAdjoint()))(rho)
+    forward = jax.jvp(lambda r: left(r, M.FusedForward()), (rho,), (one,))[1]
+    np.testing.assert_allclose(float(adjoint), float(want), rtol=1e-12)
+    np.testing.assert_allclose(float(forward), float(want), rtol=1e-12)
