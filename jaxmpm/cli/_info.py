@@ -194,6 +194,16 @@ def _info_grazing(path, f) -> int:
         f"{float(f['particles/mass'][:][f['particles/body'][:] == 1].sum()):.4g} kg, "
         f"cores {cfg['cores']}"
     )
+    layers = ", ".join(
+        f"{name} {cfg[f'{name}_thickness'] / 1e3:g} km"
+        for name in ("topsoil", "ice", "soil")
+        if cfg.get(f"{name}_thickness", 0) > 0
+    )
+    print(  # older files lack the later keys: their runs had these defaults' behaviour
+        f"target:      {cfg.get('physics', 'elastic')}; {layers}; sides "
+        f"{cfg.get('sides', 'free')}, base {cfg.get('base', 'reflecting')}, rest "
+        f"{cfg.get('rest', 'plain')}; rotation {'on' if cfg.get('rotation') else 'off'}"
+    )
     b = f["budget"]
     ga = f["grid"].attrs
     if int(ga.get("block", 0)) and "grid_blocks" in b and len(b["grid_blocks"]):
