@@ -120,7 +120,7 @@ def test_a_launch_flown_in_the_turning_frame_lands_where_the_inertial_flight_doe
     turning flight handed over without them is kilometres off."""
     R = SI["mars_radius"]
     model = jaxmpm.impact.model_for(CFG)
-    axes = np.asarray(jaxmpm.impact._coupled.nominal_axes(CFG))
+    axes = np.asarray(jaxmpm.impact._frames.axes_for(CFG, CFG.nominal().azimuth))
     x0, v0 = np.array([0.0, 0.0, 10e3]), np.array([2000.0, 500.0, 2200.0])
     t0, dt, n = 50.0, float(model.dt), 600
 

@@ -22,6 +22,12 @@ from ._target import grid_for, patch
 POINTS_PER_CELL = 4
 
 
+def side_angles(cfg):
+    """The patch's ``(low, high)`` track and cross angles [rad] about the planet centre."""
+    R, p = SI["mars_radius"], patch(cfg)
+    return (p.s_edges[0] / R, p.s_edges[-1] / R), (p.w_edges[0] / R, p.w_edges[-1] / R)
+
+
 def _angles(lo, hi, step):
     n = max(1, int(np.ceil((hi - lo) / step)))
     return lo + (np.arange(n) + 0.5) * (hi - lo) / n, (hi - lo) / n
@@ -33,9 +39,7 @@ def _surfaces(cfg, bottom, base: bool, sides: bool):
     unit-radius directions and normals (NumPy), the points' radii and areas (functions of
     ``bottom``)."""
     R, dx = SI["mars_radius"], cfg.discretisation.dx
-    p = patch(cfg)
-    phi_lo, phi_hi = p.s_edges[0] / R, p.s_edges[-1] / R
-    lam_lo, lam_hi = p.w_edges[0] / R, p.w_edges[-1] / R
+    (phi_lo, phi_hi), (lam_lo, lam_hi) = side_angles(cfg)
     h = dx / POINTS_PER_CELL
     phi, dphi = _angles(phi_lo, phi_hi, h / R)
     lam, dlam = _angles(lam_lo, lam_hi, h / R)
@@ -84,11 +88,7 @@ def absorbing(cfg, elastic, bottom, dtype, thicknesses=None) -> Dashpots:
     R = SI["mars_radius"]
     u, normals, r, area = _surfaces(cfg, bottom, cfg.base == "absorbing", cfg.sides == "absorbing")
     x = u * r[:, None] - jnp.asarray([[0.0, 0.0, R]])
-    t = (
-        jnp.asarray(cfg.layer_thicknesses, dtype)
-        if thicknesses is None
-        else jnp.asarray(thicknesses, dtype)
-    )
+    t = jnp.asarray(cfg.layer_thicknesses if thicknesses is None else thicknesses, dtype)
     # the layer of each point by depth (the base's in the bottom layer)
     tops = jnp.cumsum(t)[:-1]
     layer = jnp.sum((R - r)[:, None] >= tops[None, :], -1)
@@ -116,16 +116,7 @@ def boundaries_for(cfg, centre, bottom, dtype, elastic=None, thicknesses=None) -
     if cfg.base == "reflecting":
         out += (ReflectingSphere(centre, bottom, dtype),)
     if cfg.sides == "roller":
-        p = patch(cfg)
-        out += (
-            SphericalSides(
-                centre,
-                R,
-                (p.s_edges[0] / R, p.s_edges[-1] / R),
-                (p.w_edges[0] / R, p.w_edges[-1] / R),
-                dtype,
-            ),
-        )
+        out += (SphericalSides(centre, R, *side_angles(cfg), dtype),)
     if cfg.base == "absorbing" or cfg.sides == "absorbing":
         out += (absorbing(cfg, elastic, bottom, dtype, thicknesses),)
     return out

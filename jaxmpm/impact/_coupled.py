@@ -40,7 +40,7 @@ from ..mpm import (
 )
 from ._bounds import boundaries_for
 from ._config import GrazingConfig
-from ._frames import from_inertial, rotation_rate, site_axes, to_site
+from ._frames import axes_for, from_inertial, site_omega, to_site
 from ._impactor import impactor_materials, unit_ball
 from ._library import MATERIALS, constitutive_for, material_names, materials
 from ._properties import Properties, check_properties, patch_state
@@ -92,9 +92,7 @@ def model_for(
         boundaries = boundaries_for(cfg, centre, bottom, dtype, elastic, props.layers)
     body = PointMassGravity(centre, SI["mars_gm"], dtype)
     if cfg.site.rotating:
-        if axes is None:
-            axes = nominal_axes(cfg)
-        omega = rotation_rate() * jnp.asarray(axes)[:, 2]  # the planet's axis, site frame
+        omega = site_omega(axes_for(cfg, cfg.nominal().azimuth) if axes is None else axes)
         body = RotatingFrame(body, omega.astype(dtype), centre, dtype)
     model = MPM(
         grid=grid,
@@ -119,12 +117,6 @@ def model_for(
     else:
         balance = rest_balance(model, patch_at_rest(cfg, props))
     return eqx.tree_at(lambda m: m.balance, model, balance, is_leaf=lambda a: a is None)
-
-
-def nominal_axes(cfg):
-    """The site axes of the nominal parameters' azimuth."""
-    site = cfg.site
-    return site_axes(jnp.asarray(site.latitude), jnp.asarray(site.longitude), cfg.nominal().azimuth)
 
 
 def _materials(cfg, props, dtype):
@@ -206,9 +198,7 @@ def initial(params: ImpactParams, cfg, adjoint=None, props: Properties | None = 
         rtol=1e-10,
         adjoint=adjoint,
     )
-    axes = site_axes(
-        jnp.asarray(cfg.site.latitude), jnp.asarray(cfg.site.longitude), params.azimuth
-    )
+    axes = axes_for(cfg, params.azimuth)
     entry_r, entry_v = a.entry_r, a.entry_v
     if cfg.site.rotating:  # into the frame that turns with the surface
         entry_r, entry_v = from_inertial(entry_r, entry_v, a.entry_time)
@@ -237,7 +227,7 @@ def initial(params: ImpactParams, cfg, adjoint=None, props: Properties | None = 
     x = jnp.concatenate([rest.x, xi.astype(dtype)])
     v_i = jnp.broadcast_to(v_site, (n_i, 3))
     if cfg.site.rotating:  # not spinning in the inertial frame: -Omega x (x - centre) here
-        omega = jnp.broadcast_to(rotation_rate() * axes[:, 2], (n_i, 3))
+        omega = jnp.broadcast_to(site_omega(axes), (n_i, 3))
         v_i = v_i - jnp.cross(omega, xi - centre[None])
     v = jnp.concatenate([rest.v, v_i.astype(dtype)])
     mass = jnp.concatenate([rest.mass, m_i.astype(dtype)])

@@ -60,6 +60,18 @@ def rotation_rate() -> float:
     return 2.0 * np.pi / SI["mars_rotation_period"]
 
 
+def site_omega(axes):
+    """Mars's angular velocity [rad/s] in the site frame of ``axes`` (the planet's axis,
+    ``z`` of the planet-centred frame, in site coordinates)."""
+    return rotation_rate() * jnp.asarray(axes)[:, 2]
+
+
+def axes_for(cfg, azimuth):
+    """The site axes of ``cfg``'s site for an impact heading ``azimuth`` [rad]."""
+    site = cfg.site
+    return site_axes(jnp.asarray(site.latitude), jnp.asarray(site.longitude), azimuth)
+
+
 def _about_z(angle, r):
     c, s = jnp.cos(angle), jnp.sin(angle)
     x, y, z = r[..., 0], r[..., 1], r[..., 2]

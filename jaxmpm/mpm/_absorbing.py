@@ -24,6 +24,7 @@ elsewhere (the balance field, :mod:`jaxmpm.mpm._balance`, or a support condition
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ..errors import require
@@ -121,8 +122,6 @@ def face_points(grid: Grid, axis: int, side: str, per_cell: int = 2):
     """Quadrature points (midpoint rule, ``per_cell`` per cell edge) on the face of the box
     at the low or high end of ``axis``, with their areas and the face's normal: the
     arguments ``points, areas, normals`` of :func:`dashpots` for a boundary on that face."""
-    import numpy as np
-
     require(0 <= axis < grid.dim, "face axis", axis, f"in [0, {grid.dim})")
     require(side in ("low", "high"), "face side", side, "'low' or 'high'")
     require(per_cell >= 2, "points per cell", per_cell, ">= 2 (exact nodal areas)")

@@ -85,16 +85,21 @@ class RotatingFrame(AbstractBodyForce):
         return -2.0 * jnp.cross(jnp.broadcast_to(self.omega.astype(v.dtype), v.shape), v)
 
 
-def kick(field: AbstractBodyForce, r, v, h):
-    """``v`` after a kick of ``h`` [s] at fixed ``r``: ``v + h b(r)``, and with a velocity
-    part ``c(v)`` (the Coriolis force) ``v + h (b + c(v_mid))`` at Heun's midpoint
-    ``v_mid = v + h/2 (b + c(v))``: second order, so that the kick-drift-kick split and
-    the MPM step's nodal update stay second order in the frame's turn per step."""
-    a = field.acceleration(r)
+def velocity_part(field: AbstractBodyForce, v, a, h):
+    """The field's velocity part over a kick of ``h`` [s] from ``v`` under the other
+    acceleration ``a``: ``c(v_mid)`` at Heun's midpoint ``v_mid = v + h/2 (a + c(v))``,
+    second order in the frame's turn per step (None for a field without one).  Linear in
+    ``(v, a)`` jointly, so it applies to momenta and forces too (the MPM step's nodes)."""
     c = field.coriolis(v)
-    if c is None:
-        return v + h * a
-    return v + h * (a + field.coriolis(v + 0.5 * h * (a + c)))
+    return None if c is None else field.coriolis(v + 0.5 * h * (a + c))
+
+
+def kick(field: AbstractBodyForce, r, v, h):
+    """``v`` after a kick of ``h`` [s] at fixed ``r``: ``v + h (b(r) + c)`` with the
+    velocity part ``c`` of :func:`velocity_part`."""
+    a = field.acceleration(r)
+    c = velocity_part(field, v, a, h)
+    return v + h * (a if c is None else a + c)
 
 
 def kdk(field: AbstractBodyForce, r, v, dt):

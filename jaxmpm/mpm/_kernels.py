@@ -13,6 +13,7 @@ from jaxtyping import Array, Float
 
 from ._balance import balance_at
 from ._boundary import apply_walls
+from ._forces import velocity_part
 from ._reference import deepest, filled, isotropic, node_volumes
 from .constitutive import voigt_to_tensor
 
@@ -173,9 +174,9 @@ def grid_update(model, nodes, m, mom, f, ref=None):
     forces), ``v^{n+1} = p^{n+1} / m``,
     ``a = (v^{n+1} - p / m) / dt``."""
     f = f + m[:, None] * model.body_force.acceleration(nodes)
-    coriolis = model.body_force.coriolis(mom)  # m c(v) = c(m v): linear in v
-    if coriolis is not None:  # at Heun's midpoint of the step (second order in its turn)
-        f = f + model.body_force.coriolis(mom + 0.5 * model.dt * (f + coriolis))
+    coriolis = velocity_part(model.body_force, mom, f, model.dt)  # m c(v) = c(m v)
+    if coriolis is not None:
+        f = f + coriolis
     if model.balance is not None:  # a resting state's discrete balance (see _balance)
         f = f + m[:, None] * balance_at(model.grid, model.balance, nodes)
     if ref is not None:
