@@ -152,12 +152,13 @@ def test_a_launch_flown_in_the_turning_frame_lands_where_the_inertial_flight_doe
 @pytest.mark.slow
 def test_a_rotating_impact_meets_the_moving_ground():
     """``simulate`` with the rotation on (the reduced configuration).  The impactor enters
-    the turning frame with its inertial velocity less the ground's at the entry point
-    (its particles' mean, to 1e-6); heading 105 deg, nearly east, it meets ground that
-    moves away from it at about 230 m/s, 2 % of its speed.  The shock is as strong within
-    5 % (the peak pressure measured 2.7 % lower here, 3.4 % higher at the default
-    resolution: at a cell per impactor radius the peak is a single particle's, noisier
-    than the speed's change), and every outcome is finite."""
+    the turning frame with its inertial velocity less the ground's where each particle
+    is (each back in the inertial frame has the non-rotating run's velocity, to 1e-10);
+    heading 105 deg, nearly east, it meets ground that moves away from it at about 230
+    m/s, 2 % of its speed.  The shock is as strong within 5 % (the peak pressure
+    measured 2.7 % lower here, 3.4 % higher at the default resolution: at a cell per
+    impactor radius the peak is a single particle's, noisier than the speed's change),
+    and every outcome is finite."""
     p = CFG.nominal()
     R = SI["mars_radius"]
     start = jaxmpm.impact.initial(p, CFG)
@@ -168,14 +169,11 @@ def test_a_rotating_impact_meets_the_moving_ground():
     v_in = start0.coupled.state.particles.v[n:] @ axes
     t = start.entry_time
     _, v_rot = from_inertial(x_in, v_in, t)
-    # the mean's, to 1e-6 (the ball's lattice is translated, not turned, into the frame,
-    # and its centre of mass is not quite its centre: the spins -Omega x (x - centre)
-    # about the two differ by 4e-7 relative)
-    np.testing.assert_allclose(
-        np.asarray(jnp.mean(start.coupled.state.particles.v[n:], 0)),
-        np.asarray(jnp.mean(v_rot, 0) @ axes.T),
-        rtol=1e-6,
-    )
+    # every particle, taken back to the inertial frame from its own place in the turning
+    # one, moves as in the run without rotation: one velocity, no spin (to round-off)
+    x1 = jaxmpm.impact.to_planet(start.coupled.state.particles.x[n:], axes, R)
+    _, back = to_inertial(x1, start.coupled.state.particles.v[n:] @ axes, t)
+    np.testing.assert_allclose(np.asarray(back), np.asarray(v_in), rtol=1e-10)
     ratio = float(jnp.linalg.norm(v_rot[0]) / jnp.linalg.norm(v_in[0]))
     assert 0.97 < ratio < 0.99, ratio
     out = jaxmpm.simulate(p, CFG)
